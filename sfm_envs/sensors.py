@@ -1,0 +1,162 @@
+"""Simulated sensors that emit raw readings, never the physical quantity itself.
+
+:class:`StrainGaugeSensor` maps a true wrench ``w = [f; tau]`` (N, N·m) to raw strain-gauge
+counts ``z (p,)`` the way a real multi-axis force/torque sensor does:
+
+    z = ADC( z0 + S^T w + q * (S^T w)^2 / full_scale_counts + noise )
+
+* ``S (6, p)`` is the hidden *shape* (counts per N in its first three rows, counts per N·m in the
+  last three), ``z0 (p,)`` the bias (offset) in counts;
+* ``q (p,)`` a slight per-gauge quadratic nonlinearity (relative error ``q`` at full scale);
+* ``noise`` is Gaussian with standard deviation ``noise_std`` counts per gauge;
+* ``ADC`` rounds to whole counts and saturates at ``±adc_limit``.
+
+Every hidden parameter is drawn once from ``seed`` and fixed for the life of the sensor, as a
+physical sensor does not change between episodes. The true calibration is exposed for *evaluation
+only* (:attr:`true_shape`, :attr:`true_bias`, :attr:`true_calibration_matrix`).
+
+Pure numpy: the environments and the calibration tests use the same class.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["StrainGaugeSensor"]
+
+
+@dataclass
+class StrainGaugeSensor:
+    """A seeded force/torque sensor producing raw gauge counts.
+
+    Parameters
+    ----------
+    seed:
+        Draws the hidden shape, bias and nonlinearity (and seeds the default noise stream).
+    n_gauges:
+        Number of half-bridges ``p`` (8, like the Lord wrist sensor of the paper).
+    force_range, torque_range:
+        Full-scale load in N and N·m. A full-scale load on one axis gives about
+        ``full_scale_counts`` counts on a typical gauge.
+    full_scale_counts:
+        Typical gauge swing, in counts, at full scale.
+    noise_std:
+        Gaussian gauge noise, counts (one standard deviation). 0 gives a noise-free sensor.
+    nonlinearity:
+        Largest relative quadratic error at full scale (e.g. 0.005 = 0.5 %); 0 is linear.
+    bias_range:
+        Biases are drawn uniformly from ``±bias_range`` counts.
+    adc_limit:
+        Saturation, counts (a signed 16-bit converter by default).
+    quantize:
+        Round to whole counts like an ADC. ``False`` gives continuous readings.
+    max_condition:
+        The shape is redrawn (deterministically) until its condition number is below this, as
+        a sensor designer would insist on a well-conditioned gauge layout.
+    """
+
+    seed: int = 0
+    n_gauges: int = 8
+    force_range: float = 100.0
+    torque_range: float = 10.0
+    full_scale_counts: float = 10000.0
+    noise_std: float = 2.0
+    nonlinearity: float = 0.0
+    bias_range: float = 2000.0
+    adc_limit: float = 32767.0
+    quantize: bool = True
+    max_condition: float = 8.0
+    _rng: np.random.Generator = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if int(self.n_gauges) < 6:
+            raise ValueError(
+                f"n_gauges={self.n_gauges}: a 6-axis sensor needs at least 6 gauges; use 8."
+            )
+        for name in ("force_range", "torque_range", "full_scale_counts", "adc_limit"):
+            if not np.isfinite(getattr(self, name)) or getattr(self, name) <= 0:
+                raise ValueError(f"{name}={getattr(self, name)!r} must be positive and finite.")
+        if self.noise_std < 0 or self.nonlinearity < 0 or self.bias_range < 0:
+            raise ValueError("noise_std, nonlinearity and bias_range must be >= 0.")
+        p = int(self.n_gauges)
+        draw = np.random.default_rng(np.random.SeedSequence([int(self.seed), 0x5F3]))
+        # Unit-free layout: each gauge responds to a random mix of the six load axes.
+        for _ in range(1000):
+            layout = draw.normal(size=(6, p))
+            layout /= np.linalg.norm(layout, axis=1, keepdims=True) / np.sqrt(p)
+            if np.linalg.cond(layout) < self.max_condition:
+                break
+        scale = np.array([self.full_scale_counts / self.force_range] * 3
+                         + [self.full_scale_counts / self.torque_range] * 3)
+        self._shape = layout * scale[:, None] / np.sqrt(3.0)
+        self._bias = draw.uniform(-self.bias_range, self.bias_range, size=p)
+        self._quadratic = self.nonlinearity * draw.uniform(-1.0, 1.0, size=p)
+        self._rng = np.random.default_rng(np.random.SeedSequence([int(self.seed), 0x0015E]))
+
+    # -- ground truth, for evaluation only -------------------------------------------------
+    @property
+    def true_shape(self) -> np.ndarray:
+        """Hidden shape ``S (6, p)``: counts per N (rows 0-2) and per N·m (rows 3-5)."""
+        return self._shape.copy()
+
+    @property
+    def true_bias(self) -> np.ndarray:
+        """Hidden bias ``z0 (p,)`` in counts."""
+        return self._bias.copy()
+
+    @property
+    def true_calibration_matrix(self) -> np.ndarray:
+        """``C = (S^T)^+ (6, p)``: the linear calibration, ``w = C (z - z0)``."""
+        return np.linalg.pinv(self._shape.T)
+
+    @property
+    def quadratic_coefficients(self) -> np.ndarray:
+        """Per-gauge relative quadratic error at full scale, ``q (p,)``."""
+        return self._quadratic.copy()
+
+    # -- the sensor ------------------------------------------------------------------------
+    def noise_free(self, wrench: np.ndarray) -> np.ndarray:
+        """Continuous gauge readings without noise, quantization or saturation.
+
+        ``wrench``: ``(6,)`` or ``(n, 6)`` in N and N·m. Returns ``(p,)`` or ``(n, p)``.
+        """
+        w = self._check_wrench(wrench)
+        strain = w @ self._shape
+        strain = strain + self._quadratic * strain**2 / self.full_scale_counts
+        return strain + self._bias
+
+    def measure(self, wrench: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
+        """Raw gauge counts for the true ``wrench`` ``(6,)`` or ``(n, 6)``.
+
+        ``rng`` supplies the noise (an environment passes its ``np_random``); by default the
+        sensor's own seeded stream is used.
+        """
+        z = self.noise_free(wrench)
+        if self.noise_std > 0:
+            z = z + (self._rng if rng is None else rng).normal(0.0, self.noise_std, z.shape)
+        if self.quantize:
+            z = np.rint(z)
+        return np.clip(z, -self.adc_limit, self.adc_limit)
+
+    def saturated(self, counts: np.ndarray) -> np.ndarray:
+        """Boolean mask of readings at the ADC limit (they carry no load information)."""
+        return np.abs(np.asarray(counts)) >= self.adc_limit
+
+    @property
+    def observation_bounds(self) -> tuple[float, float]:
+        """The finite range of every reading, for a Gymnasium ``Box``."""
+        return -float(self.adc_limit), float(self.adc_limit)
+
+    @staticmethod
+    def _check_wrench(wrench: np.ndarray) -> np.ndarray:
+        w = np.asarray(wrench, dtype=float)
+        if w.shape[-1:] != (6,) or w.ndim > 2:
+            raise ValueError(
+                f"wrench has shape {w.shape}; expected (6,) or (n, 6) = [fx, fy, fz, tx, ty, tz]."
+                " Pad a force with zero torque: np.r_[f, 0, 0, 0]."
+            )
+        if not np.all(np.isfinite(w)):
+            raise ValueError("wrench contains NaN or inf; check the simulator's joint reactions.")
+        return w
