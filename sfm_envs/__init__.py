@@ -1,8 +1,26 @@
 """Gymnasium environments on PyBullet whose sensors emit raw readings.
 
+``import sfm_envs`` registers every environment with Gymnasium; :data:`ENV_IDS` lists their ids.
 This package never imports ``calibration`` or ``primordial``: demos and the CLI join them.
 """
 
+from gymnasium.envs.registration import register, registry
+
 from sfm_envs.sensors import StrainGaugeSensor
 
-__all__ = ["StrainGaugeSensor"]
+__all__ = ["StrainGaugeSensor", "ENV_IDS"]
+
+# id -> (entry point, max_episode_steps, JSON-serialisable default kwargs)
+_ENVS = {
+    "sfm_envs/PumaWrist-v0": (
+        "sfm_envs.envs.puma_wrist:PumaWristEnv",
+        5000,
+        {"task": "calibrate", "sensor_seed": 0, "control": "twist"},
+    ),
+}
+
+ENV_IDS: tuple[str, ...] = tuple(_ENVS)
+
+for _id, (_entry, _steps, _kwargs) in _ENVS.items():
+    if _id not in registry:
+        register(id=_id, entry_point=_entry, max_episode_steps=_steps, kwargs=dict(_kwargs))

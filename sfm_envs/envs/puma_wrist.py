@@ -1,0 +1,345 @@
+"""``sfm_envs/PumaWrist-v0``: the PUMA 560 with a wrist force/torque sensor that emits raw counts.
+
+Tasks (``task`` kwarg)
+----------------------
+``"calibrate"``
+    Free space, a proof mass on the tool (default 1 kg at 0.1 m along the tool axis); the
+    operator (:mod:`sfm_envs.operators`) waves it through all orientations. Reward 0.
+``"guarded_move"``
+    A static table below the tool, its top 1-3 cm below the plate (drawn at reset). Move down
+    until the axial contact force reaches ``FORCE_TARGET`` (10 N) without exceeding
+    ``FORCE_LIMIT`` (30 N). Success: within ``FORCE_TOLERANCE`` for ``HOLD_STEPS`` steps
+    (terminates); exceeding the limit terminates as a failure.
+``"accommodate"``
+    The table top is tilted by 3-8 degrees about a random horizontal axis (drawn at reset). Keep
+    the target force while rotating the plate about the contact until it is mated flat: success
+    when the plate normal is within 1 degree of the table normal and the force within tolerance
+    for ``HOLD_STEPS`` steps (terminates). Exceeding the limit terminates as a failure.
+
+Action (``Box(-1, 1, (6,), float32)``, clipped)
+    ``control="twist"`` (default): the TCP twist ``[v; omega]`` in the tool frame (axes of the
+    sensor frame), scaled by ``max_linear_speed`` (m/s) and ``max_angular_speed`` (rad/s), turned
+    into joint velocities by damped least squares on PyBullet's ``calculateJacobian``.
+    ``control="joint_velocity"``: joint velocities scaled by ``max_joint_speed`` (rad/s).
+
+Observation (``Dict``, float32, every entry clipped to its finite bounds)
+    ``gauges (p,)``: raw strain-gauge counts, within the ADC range ``±adc_limit`` (32767 counts by
+    default; an impact saturates the ADC instead of producing an unbounded reading).
+    ``joint_pos (6,)`` rad (joint limits ± 0.1), ``joint_vel (6,)`` rad/s (± twice the speed
+    limits), ``tool_pose (7,)``: TCP position (m, world, within ±2.5) and the tool-frame
+    quaternion ``(x, y, z, w)``.
+
+``info``: ``wrench`` (6,) the true wrench the tool exerts on the sensor (N, N·m, sensor frame,
+about its origin; unbounded on impacts), ``saturated`` (any gauge at the ADC limit), ``time`` (s),
+and for the contact tasks ``contact_force`` (N, axial, tool weight removed) and ``is_success``.
+Ground truth for evaluation lives on ``env.unwrapped``: ``sensor`` (true calibration), ``robot``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from sfm_envs.robots.puma import Puma560, quat_to_matrix
+from sfm_envs.sensors import StrainGaugeSensor
+from sfm_envs.sim import Simulation
+
+__all__ = [
+    "PumaWristEnv", "TASKS", "CONTROLS", "HOME_Q", "FORCE_TARGET", "FORCE_LIMIT",
+    "FORCE_TOLERANCE", "HOLD_STEPS", "TABLE_STIFFNESS", "TABLE_DAMPING",
+]
+
+TASKS = ("calibrate", "guarded_move", "accommodate")
+CONTROLS = ("twist", "joint_velocity")
+# Forearm horizontal along +x, wrist bent so the tool points straight down (rad).
+HOME_Q = np.array([0.0, 0.5, -np.pi / 2 - 0.5, 0.0, -np.pi / 2, 0.0])
+FORCE_TARGET = 10.0  # N
+FORCE_LIMIT = 30.0  # N
+FORCE_TOLERANCE = 1.5  # N
+TILT_TOLERANCE = np.deg2rad(1.0)  # rad
+HOLD_STEPS = 25
+CONTACT_HORIZON = 750  # steps before a contact-task episode is truncated (15 s at 50 Hz)
+TABLE_STIFFNESS = 2.0e3  # N/m per contact point
+TABLE_DAMPING = 50.0  # N s/m per contact point
+TABLE_HALF = (0.25, 0.25, 0.02)  # m
+DEFAULT_PAYLOAD = {"calibrate": (1.0, (0.0, 0.0, 0.1)),
+                   "guarded_move": (0.0, (0.0, 0.0, 0.1)),
+                   "accommodate": (0.0, (0.0, 0.0, 0.1))}
+
+
+class PumaWristEnv(gym.Env):
+    """PUMA 560 with a raw-count wrist F/T sensor (module docstring for spaces and tasks).
+
+    Parameters
+    ----------
+    task:
+        ``"calibrate"``, ``"guarded_move"`` or ``"accommodate"``.
+    sensor_seed:
+        Seeds the sensor's hidden shape and bias; fixed for the life of the environment.
+    payload_mass, payload_offset:
+        Proof mass (kg) and its position in the sensor frame (m). ``None`` picks the task default
+        (1 kg at (0, 0, 0.1) for calibrate, none for the contact tasks).
+    control:
+        ``"twist"`` or ``"joint_velocity"``.
+    render_mode:
+        ``None``, ``"human"`` (PyBullet GUI) or ``"rgb_array"`` (TinyRenderer, headless).
+    sensor_kwargs:
+        Extra ``StrainGaugeSensor`` settings, e.g. ``{"noise_std": 0, "quantize": False}``.
+    control_dt, substeps:
+        Seconds per step (default 0.02 s, 50 Hz) and physics substeps per step (default 20,
+        i.e. a 1 kHz physics rate).
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        task: str = "calibrate",
+        sensor_seed: int = 0,
+        payload_mass: float | None = None,
+        payload_offset: Sequence[float] | None = None,
+        control: str = "twist",
+        render_mode: str | None = None,
+        sensor_kwargs: dict[str, Any] | None = None,
+        control_dt: float = 0.02,
+        substeps: int = 20,
+        max_linear_speed: float = 0.25,
+        max_angular_speed: float = 1.5,
+        max_joint_speed: float = 1.5,
+        dls_damping: float = 0.05,
+    ) -> None:
+        super().__init__()
+        if task not in TASKS:
+            raise ValueError(f"task={task!r} is not one of {TASKS}.")
+        if control not in CONTROLS:
+            raise ValueError(f"control={control!r} is not one of {CONTROLS}.")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode={render_mode!r} is not one of {self.metadata['render_modes']} "
+                "or None."
+            )
+        for name, value in (("max_linear_speed", max_linear_speed),
+                            ("max_angular_speed", max_angular_speed),
+                            ("max_joint_speed", max_joint_speed)):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name}={value!r} must be positive and finite.")
+        self.task = task
+        self.control = control
+        self.render_mode = render_mode
+        self.sensor_seed = int(sensor_seed)
+        default_mass, default_offset = DEFAULT_PAYLOAD[task]
+        self.payload_mass = float(default_mass if payload_mass is None else payload_mass)
+        self.payload_offset = np.asarray(
+            default_offset if payload_offset is None else payload_offset, dtype=float
+        )
+        self.sensor = StrainGaugeSensor(seed=self.sensor_seed, **(sensor_kwargs or {}))
+        self.max_linear_speed = float(max_linear_speed)
+        self.max_angular_speed = float(max_angular_speed)
+        self.max_joint_speed = float(max_joint_speed)
+        self.dls_damping = float(dls_damping)
+        self.metadata = {**self.metadata, "render_fps": int(round(1.0 / control_dt))}
+
+        self.sim = Simulation(control_dt=control_dt, substeps=substeps,
+                              gui=render_mode == "human")
+        self.robot = Puma560(self.sim, self.payload_mass, self.payload_offset)
+        self.table: int | None = None
+        if task != "calibrate":
+            self.table = self.sim.add_box(
+                TABLE_HALF, (0.8, -0.15, 0.3), contact_stiffness=TABLE_STIFFNESS,
+                contact_damping=TABLE_DAMPING,
+            )
+        self.robot.reset_joints(HOME_Q)
+        self._initial_state = self.sim.save_state()
+        self._scale = np.array([self.max_linear_speed] * 3 + [self.max_angular_speed] * 3)
+        self.gravity_world = np.array([0.0, 0.0, -self.sim.gravity])
+
+        p = self.sensor.n_gauges
+        lo, hi = self.sensor.observation_bounds
+        self._pos_lo = (self.robot.lower - 0.1).astype(np.float32)
+        self._pos_hi = (self.robot.upper + 0.1).astype(np.float32)
+        self._vel_hi = (2.0 * self.robot.velocity_limits).astype(np.float32)
+        self._pose_lo = np.array([-2.5] * 3 + [-1.0] * 4, dtype=np.float32)
+        self._pose_hi = np.array([2.5] * 3 + [1.0] * 4, dtype=np.float32)
+        self.observation_space = spaces.Dict({
+            "gauges": spaces.Box(lo, hi, shape=(p,), dtype=np.float32),
+            "joint_pos": spaces.Box(self._pos_lo, self._pos_hi, dtype=np.float32),
+            "joint_vel": spaces.Box(-self._vel_hi, self._vel_hi, dtype=np.float32),
+            "tool_pose": spaces.Box(self._pose_lo, self._pose_hi, dtype=np.float32),
+        })
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
+        self._gauge_lo, self._gauge_hi = np.float32(lo), np.float32(hi)
+        self._steps = 0
+        self._hold = 0
+        self._wrench = np.zeros(6)
+        self._table_normal = np.array([0.0, 0.0, 1.0])
+        self._reset_done = False
+
+    # -- Gymnasium API ---------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Restore the saved initial state and draw the task's initial conditions."""
+        super().reset(seed=seed)
+        self.sim.restore_state(self._initial_state)
+        rng = self.np_random
+        q0 = HOME_Q + rng.uniform(-0.02, 0.02, size=6)
+        self.robot.reset_joints(q0)
+        if self.table is not None:
+            self._place_table(rng)
+        # one control period at rest so that the joint reaction (the sensor) is populated
+        self.sim.step()
+        self._steps = 0
+        self._hold = 0
+        self._reset_done = True
+        obs = self._observe()
+        return obs, self._info(success=False)
+
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        """Apply ``action`` for ``control_dt`` seconds. Returns the Gymnasium 5-tuple."""
+        if not self._reset_done:
+            raise RuntimeError("call reset() before step().")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (6,):
+            a = a.reshape(-1) if a.size == 6 else a
+            if a.shape != (6,):
+                raise ValueError(
+                    f"action has shape {np.shape(action)}; expected (6,) in [-1, 1] "
+                    f"({'TCP twist [v; omega]' if self.control == 'twist' else 'joint speeds'})."
+                )
+        if not np.all(np.isfinite(a)):
+            raise ValueError(
+                f"action {np.asarray(action).tolist()} contains NaN or inf; actions must be "
+                "finite numbers in [-1, 1] (check the policy's output)."
+            )
+        a = np.clip(a, -1.0, 1.0)
+        robot = self.robot
+        if self.control == "twist":
+            twist = a * self._scale
+            rot = self._rot
+            twist_world = np.concatenate((rot @ twist[:3], rot @ twist[3:]))
+            qd = robot.twist_to_joint_velocities(twist_world, self.dls_damping)
+        else:
+            qd = a * self.max_joint_speed
+        robot.command_joint_velocities(qd)
+        self.sim.step()
+        self._steps += 1
+        obs = self._observe()
+        reward, terminated, success = self._evaluate()
+        truncated = self.task != "calibrate" and self._steps >= CONTACT_HORIZON and not terminated
+        return obs, reward, terminated, truncated, self._info(success)
+
+    def render(self) -> np.ndarray | None:
+        """``rgb_array``: a ``uint8 (240, 320, 3)`` image; ``human``: the GUI shows the scene."""
+        if self.render_mode == "rgb_array":
+            return self.sim.render_rgb()
+        return None
+
+    def close(self) -> None:
+        """Disconnect the physics server; calling it again does nothing."""
+        sim = getattr(self, "sim", None)
+        if sim is not None:
+            sim.close()
+
+    # -- ground truth helpers --------------------------------------------------------------
+    def gravity_in_sensor(self) -> np.ndarray:
+        """Gravity (3,) m/s^2 in the current sensor frame."""
+        return self._rot.T @ self.gravity_world
+
+    def static_wrench(self) -> np.ndarray:
+        """The wrench (6,) a static tool side would apply now: ``[m g_s; c x m g_s]``."""
+        f = self.robot.distal_mass * self.gravity_in_sensor()
+        return np.concatenate((f, np.cross(self.robot.distal_com, f)))
+
+    @property
+    def wrench(self) -> np.ndarray:
+        """The true sensor wrench (6,) after the last step (N, N·m; a copy)."""
+        return self._wrench.copy()
+
+    @property
+    def table_normal(self) -> np.ndarray:
+        """Unit normal (3,) of the table top in the world frame (contact tasks)."""
+        return self._table_normal.copy()
+
+    # -- internals -------------------------------------------------------------------------
+    def _place_table(self, rng: np.random.Generator) -> None:
+        c = self.sim._require()
+        tcp, _, rot = self.robot.tcp_pose()
+        if self.task == "accommodate":
+            tilt = rng.uniform(np.deg2rad(3.0), np.deg2rad(8.0))
+            heading = rng.uniform(0.0, 2 * np.pi)
+            axis = np.array([np.cos(heading), np.sin(heading), 0.0])
+        else:
+            tilt, axis = 0.0, np.array([1.0, 0.0, 0.0])
+        quat = np.concatenate((axis * np.sin(tilt / 2), [np.cos(tilt / 2)]))
+        normal = quat_to_matrix(quat)[:, 2]
+        # lowest plate corner (world) relative to the TCP, measured along the table normal
+        hx, hy = 0.04, 0.04
+        corners = [rot @ np.array([sx * hx, sy * hy, 0.0]) for sx in (-1, 1) for sy in (-1, 1)]
+        lowest = min(float(normal @ v) for v in corners)
+        gap = rng.uniform(0.01, 0.03)
+        top_point = tcp + normal * (lowest - gap)
+        centre = top_point - normal * TABLE_HALF[2]
+        c.resetBasePositionAndOrientation(self.table, centre.tolist(), quat.tolist())
+        self._table_normal = normal
+
+    def _observe(self) -> dict[str, np.ndarray]:
+        q, qd, wrench = self.robot.read()
+        tcp, quat, rot = self.robot.tcp_pose()
+        self._rot = rot
+        self._wrench = wrench
+        gauges = self.sensor.measure(wrench, rng=self.np_random)
+        self._gauges = gauges
+        pose = np.concatenate((tcp, quat))
+        return {
+            "gauges": np.clip(gauges, self._gauge_lo, self._gauge_hi).astype(np.float32),
+            "joint_pos": np.clip(q, self._pos_lo, self._pos_hi).astype(np.float32),
+            "joint_vel": np.clip(qd, -self._vel_hi, self._vel_hi).astype(np.float32),
+            "tool_pose": np.clip(pose, self._pose_lo, self._pose_hi).astype(np.float32),
+        }
+
+    def contact_force(self) -> float:
+        """Axial contact force (N, >= 0 when pushing): tool weight removed, along -z of the tool."""
+        contact = self._wrench[:3] - self.robot.distal_mass * self.gravity_in_sensor()
+        return float(-contact[2])
+
+    def tilt_error(self) -> float:
+        """Angle (rad) between the tool's -z axis and the table normal."""
+        cosang = float(np.clip(-self._rot[:, 2] @ self._table_normal, -1.0, 1.0))
+        return float(np.arccos(cosang))
+
+    def _evaluate(self) -> tuple[float, bool, bool]:
+        if self.task == "calibrate":
+            return 0.0, False, False
+        f = self.contact_force()
+        force_err = abs(f - FORCE_TARGET) / FORCE_TARGET
+        if f > FORCE_LIMIT:
+            self._hold = 0
+            return float(-force_err - 10.0), True, False
+        ok = abs(f - FORCE_TARGET) <= FORCE_TOLERANCE
+        reward = -force_err
+        if self.task == "accommodate":
+            tilt = self.tilt_error()
+            ok = ok and tilt <= TILT_TOLERANCE
+            reward -= tilt / np.deg2rad(5.0)
+        self._hold = self._hold + 1 if ok else 0
+        success = self._hold >= HOLD_STEPS
+        return float(reward), bool(success), bool(success)
+
+    def _info(self, success: bool) -> dict[str, Any]:
+        info: dict[str, Any] = {
+            "wrench": self._wrench.copy(),
+            "saturated": bool(np.any(self.sensor.saturated(self._gauges))),
+            "time": self._steps * self.sim.control_dt,
+        }
+        if self.task != "calibrate":
+            info["contact_force"] = self.contact_force()
+            info["is_success"] = bool(success)
+        if self.task == "accommodate":
+            info["tilt_error"] = self.tilt_error()
+        return info

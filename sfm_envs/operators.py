@@ -1,0 +1,285 @@
+"""Scripted, human-like operators for ``sfm_envs/PumaWrist-v0``.
+
+``make_operator(env, task)`` returns an object with SB3's policy interface,
+``predict(obs, state=None, episode_start=None, deterministic=True) -> (action, state)``, so
+``stable_baselines3.common.evaluation.evaluate_policy`` scores it like a trained agent.
+
+Human-like imperfection
+    * **reaction delay**: the operator acts on the observation ``delay_steps`` steps old
+      (default 4 steps = 80 ms at 50 Hz);
+    * **smooth random motion**: an Ornstein-Uhlenbeck wander added to its command (a seeded
+      property of the operator's "hand", present also with ``deterministic=True``);
+    * **noise**: white noise on every command when ``deterministic=False``.
+
+Operators
+    :class:`CalibrateOperator` sweeps the proof mass through the whole sphere of orientations
+    (joint-space plan, see its docstring). :class:`DampingOperator` is the damping controller of
+    the contact tasks, ``v = K_d (w - w_ref)``: the TCP twist ``v = [v; omega]`` (m/s, rad/s, tool
+    frame) from the wrench error at the TCP (N, N·m, tool frame). The wrench is the operator's own
+    estimate from the raw gauges with the sensor's *true* calibration, tared on the first reading
+    of the episode (a human feels the true force): ``w = C (z - z_tare)`` moved to the TCP. So the
+    operator is linear in the raw counts, which primitive extraction can check.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sfm_envs.envs.puma_wrist import FORCE_TARGET, HOME_Q, PumaWristEnv
+from sfm_envs.robots.puma import TCP_OFFSET, quat_to_matrix
+
+__all__ = ["make_operator", "CalibrateOperator", "DampingOperator", "ScriptedOperator",
+           "GUARDED_MOVE_KD", "ACCOMMODATE_KD"]
+
+# Damping gains, twist per wrench error (tool frame, at the TCP): m/(N s) and rad/(N m s).
+GUARDED_MOVE_KD = np.diag([1e-3, 1e-3, 1e-3, 0.0, 0.0, 0.0])
+ACCOMMODATE_KD = np.diag([1e-3, 1e-3, 1e-3, 0.5, 0.5, 0.5])
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+class ScriptedOperator:
+    """Base class: delay buffer, imperfection, action scaling and SB3's ``predict`` signature.
+
+    Parameters
+    ----------
+    env:
+        A ``PumaWrist-v0`` environment (wrapped or not); its ``unwrapped`` gives the robot model
+        (for the Jacobian) and the control mode.
+    seed:
+        Seeds the operator's wander and noise.
+    delay_steps:
+        Reaction delay in environment steps (>= 0).
+    wander_std, noise_std:
+        Standard deviations of the OU wander and the white noise, as fractions of full-scale
+        action (the action units of the environment).
+    wander_time:
+        Correlation time of the wander, s.
+    """
+
+    label = "operator"
+
+    def __init__(
+        self,
+        env: gym.Env,
+        seed: int | None = 0,
+        delay_steps: int = 4,
+        wander_std: float = 0.002,
+        noise_std: float = 0.003,
+        wander_time: float = 1.0,
+    ) -> None:
+        base = env.unwrapped
+        if not isinstance(base, PumaWristEnv):
+            raise ValueError(f"make_operator needs a PumaWrist-v0 environment, got {base!r}.")
+        if int(delay_steps) < 0:
+            raise ValueError(f"delay_steps={delay_steps!r} must be >= 0.")
+        self.env = base
+        self.delay_steps = int(delay_steps)
+        self.wander_std = float(wander_std)
+        self.noise_std = float(noise_std)
+        self.dt = base.sim.control_dt
+        self._alpha = float(np.exp(-self.dt / float(wander_time)))
+        self._rng = np.random.default_rng(seed)
+        self._buffer: deque[dict[str, np.ndarray]] = deque(maxlen=self.delay_steps + 1)
+        self._wander = np.zeros(6)
+        self.steps = 0
+
+    def reset(self) -> None:
+        """Forget the episode (call at every ``env.reset``; ``episode_start`` does it too)."""
+        self._buffer.clear()
+        self._wander = np.zeros(6)
+        self.steps = 0
+
+    def predict(
+        self,
+        observation: dict[str, np.ndarray],
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        """The action ``(6,)`` float32 in [-1, 1] for ``observation`` (or ``(1, 6)`` batched).
+
+        A batch of one (as from a one-environment ``VecEnv``) is accepted; ``episode_start``
+        (truthy) resets the operator. ``state`` is passed through (the operator keeps its own).
+        """
+        batched = np.ndim(observation["gauges"]) == 2
+        if batched:
+            if np.shape(observation["gauges"])[0] != 1:
+                raise ValueError("a scripted operator drives one environment; got a batch of "
+                                 f"{np.shape(observation['gauges'])[0]}.")
+            observation = {k: np.asarray(v)[0] for k, v in observation.items()}
+        if episode_start is not None and bool(np.any(episode_start)):
+            self.reset()
+        self._buffer.append({k: np.array(v, dtype=np.float64) for k, v in observation.items()})
+        seen = self._buffer[0]
+        action = self._command(seen)
+        self._wander = self._alpha * self._wander + np.sqrt(1 - self._alpha**2) * \
+            self.wander_std * self._rng.standard_normal(6)
+        action = action + self._wander
+        if not deterministic:
+            action = action + self.noise_std * self._rng.standard_normal(6)
+        self.steps += 1
+        out = np.clip(action, -1.0, 1.0).astype(np.float32)
+        return (out[None, :] if batched else out), state
+
+    # -- helpers for subclasses ------------------------------------------------------------
+    def _command(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        raise NotImplementedError
+
+    def _from_tool_twist(self, twist_tool: np.ndarray, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Action units for a TCP twist (m/s, rad/s) in the tool frame."""
+        env = self.env
+        if env.control == "twist":
+            return twist_tool / env._scale
+        rot = quat_to_matrix(obs["tool_pose"][3:])
+        twist_world = np.concatenate((rot @ twist_tool[:3], rot @ twist_tool[3:]))
+        qd = env.robot.twist_to_joint_velocities(twist_world, env.dls_damping,
+                                                 q=obs["joint_pos"])
+        return qd / env.max_joint_speed
+
+    def _from_joint_velocity(self, qd: np.ndarray, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Action units for joint velocities (rad/s)."""
+        env = self.env
+        if env.control == "joint_velocity":
+            return qd / env.max_joint_speed
+        twist_world = env.robot.jacobian(obs["joint_pos"]) @ qd
+        rot = quat_to_matrix(obs["tool_pose"][3:])
+        twist_tool = np.concatenate((rot.T @ twist_world[:3], rot.T @ twist_world[3:]))
+        return twist_tool / env._scale
+
+
+class CalibrateOperator(ScriptedOperator):
+    """Waves the proof mass through the whole sphere of orientations, slowly.
+
+    Plan (joint space, rad): joints 1-4 hold ``HOME_Q`` (forearm horizontal, joint 4 at 0);
+    joint 5 tilts the tool axis from straight down (``-pi/2``) through horizontal to straight up
+    (``+pi/2``) and back, a triangle wave of half-period ``sweep_time`` (tilt rate
+    ``pi / sweep_time``); joint 6 spins the tool about its axis, ``spin_amplitude * sin(2 pi t /
+    spin_period)`` with peak speed ``spin_speed``. Each spin half-period covers more than 360
+    degrees of azimuth while the tilt advances ``pi * spin_period / (2 sweep_time)`` (about 20
+    degrees with the defaults), so gravity in the sensor frame traces a dense spiral over the
+    whole sphere. The command is ``qd = qd_plan + gain (q_plan - q_seen)``, mapped to a twist
+    through the Jacobian when the environment is in twist control. The defaults keep the
+    inertial wrench small next to the proof mass's weight (tested, see the report in
+    ``tests/envs/test_operators.py``).
+    """
+
+    label = "calibrate"
+
+    def __init__(
+        self,
+        env: gym.Env,
+        seed: int | None = 0,
+        sweep_time: float = 90.0,
+        spin_speed: float = 1.0,
+        spin_amplitude: float = 3.3,
+        gain: float = 2.0,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(env, seed=seed, **kwargs)
+        if not (sweep_time > 0 and spin_speed > 0 and 0 < spin_amplitude < 4.6):
+            raise ValueError("sweep_time and spin_speed must be > 0 and spin_amplitude in "
+                             f"(0, 4.6) rad; got {sweep_time}, {spin_speed}, {spin_amplitude}.")
+        self.sweep_time = float(sweep_time)
+        self.spin_speed = float(spin_speed)
+        self.spin_amplitude = float(spin_amplitude)
+        self.spin_period = 2 * np.pi * self.spin_amplitude / self.spin_speed
+        self.gain = float(gain)
+
+    def plan(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Planned joint angles (6,) rad and velocities (6,) rad/s at time ``t`` s."""
+        q = HOME_Q.copy()
+        qd = np.zeros(6)
+        period = 2 * self.sweep_time
+        u = (t % period) / self.sweep_time
+        rate = np.pi / self.sweep_time
+        if u < 1.0:
+            q[4] = -np.pi / 2 + np.pi * u
+            qd[4] = rate
+        else:
+            q[4] = np.pi / 2 - np.pi * (u - 1.0)
+            qd[4] = -rate
+        w = 2 * np.pi / self.spin_period
+        q[5] = self.spin_amplitude * np.sin(w * t)
+        qd[5] = self.spin_amplitude * w * np.cos(w * t)
+        return q, qd
+
+    def _command(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        t = self.steps * self.dt
+        q_plan, qd_plan = self.plan(t)
+        qd = qd_plan + self.gain * (q_plan - obs["joint_pos"])
+        return self._from_joint_velocity(qd, obs)
+
+
+class DampingOperator(ScriptedOperator):
+    """The damping controller ``v = K_d (w - w_ref)`` of the contact tasks.
+
+    ``K_d (6, 6)``: twist (m/s, rad/s) per wrench error (N, N·m), both in the tool frame at the
+    TCP; ``w_ref = (0, 0, -f_ref, 0, 0, 0)``: the tool pushes along its +z axis with ``f_ref`` N
+    (the table pushes back along -z). ``guarded_move`` uses :data:`GUARDED_MOVE_KD` (force only:
+    approach at ``k_f f_ref`` = 1 cm/s in free space, stop where the force reaches ``f_ref``);
+    ``accommodate`` uses :data:`ACCOMMODATE_KD` (also ``omega = k_t tau``: rotate with the
+    contact torque about the TCP until the plate lies flat).
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        task: str,
+        seed: int | None = 0,
+        f_ref: float = FORCE_TARGET,
+        K_d: np.ndarray | None = None,  # noqa: N803 - the paper's symbol
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(env, seed=seed, **kwargs)
+        self.label = task
+        default = GUARDED_MOVE_KD if task == "guarded_move" else ACCOMMODATE_KD
+        self.K_d = np.array(default if K_d is None else K_d, dtype=float)
+        if self.K_d.shape != (6, 6):
+            raise ValueError(f"K_d has shape {self.K_d.shape}; expected (6, 6).")
+        self.f_ref = float(f_ref)
+        self.w_ref = np.array([0.0, 0.0, -self.f_ref, 0.0, 0.0, 0.0])
+        sensor = self.env.sensor
+        self._calibration = sensor.true_calibration_matrix
+        # sensor-origin wrench -> TCP wrench: tau_tcp = tau - r_tcp x f
+        self._to_tcp = np.eye(6)
+        self._to_tcp[3:, :3] = -_skew(TCP_OFFSET)
+        self._tare: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Forget the episode, including the tare reading."""
+        super().reset()
+        self._tare = None
+
+    def wrench_estimate(self, gauges: np.ndarray) -> np.ndarray:
+        """The operator's TCP wrench (6,) from raw counts: ``T C (z - z_tare)``."""
+        if self._tare is None:
+            self._tare = np.array(gauges, dtype=float)
+        return self._to_tcp @ (self._calibration @ (gauges - self._tare))
+
+    def _command(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        w = self.wrench_estimate(obs["gauges"])
+        twist = self.K_d @ (w - self.w_ref)
+        return self._from_tool_twist(twist, obs)
+
+
+def make_operator(env: gym.Env, task: str | None = None, **kwargs: Any) -> ScriptedOperator:
+    """The scripted operator for ``task`` (default: the environment's own task).
+
+    ``kwargs`` go to the operator class (``seed``, ``delay_steps``, gains, ...).
+    """
+    base = env.unwrapped
+    task = getattr(base, "task", None) if task is None else task
+    if task == "calibrate":
+        return CalibrateOperator(env, **kwargs)
+    if task in ("guarded_move", "accommodate"):
+        return DampingOperator(env, task, **kwargs)
+    raise ValueError(
+        f"task={task!r}: no scripted operator; use 'calibrate', 'guarded_move' or 'accommodate'."
+    )
