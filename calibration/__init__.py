@@ -1,0 +1,37 @@
+"""Shape-from-motion calibration of force/torque sensors, and the least-squares baseline.
+
+Pure numpy/scipy; no PyBullet. See ``DESIGN.md`` for the maths and the paper's equations.
+"""
+
+from calibration.exceptions import (
+    AmbiguousOrientationError,
+    CalibrationError,
+    CalibrationFileError,
+    DegenerateKnownLoadsError,
+    InsufficientExcitationError,
+    NotFittedError,
+    NotPositiveDefiniteError,
+    RankDeficiencyError,
+    WeakRankGapWarning,
+)
+from calibration.factorization import Factorization, factorize
+from calibration.least_squares import LeastSquaresCalibrator
+from calibration.model import Calibration
+from calibration.shape_from_motion import ShapeFromMotionCalibrator
+
+__all__ = [
+    "AmbiguousOrientationError",
+    "Calibration",
+    "CalibrationError",
+    "CalibrationFileError",
+    "DegenerateKnownLoadsError",
+    "Factorization",
+    "InsufficientExcitationError",
+    "LeastSquaresCalibrator",
+    "NotFittedError",
+    "NotPositiveDefiniteError",
+    "RankDeficiencyError",
+    "ShapeFromMotionCalibrator",
+    "WeakRankGapWarning",
+    "factorize",
+]
