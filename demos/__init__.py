@@ -1,0 +1,1 @@
+"""End-to-end jobs that join the environments and the algorithms."""
