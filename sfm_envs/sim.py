@@ -61,6 +61,10 @@ class Simulation:
             fixedTimeStep=self.physics_dt,
             numSubSteps=0,
             numSolverIterations=50,
+            # Bullet's default early exit (residual 1e-7) leaves the velocity motors creeping
+            # (~6e-4 rad/s) and the correction impulses show in the joint reaction (0.5 % of
+            # the payload weight at 1 kHz); 1e-9 brings the static reading to ~1e-5 relative.
+            solverResidualThreshold=1e-9,
             deterministicOverlappingPairs=1,
             jointFeedbackMode=pybullet.JOINT_FEEDBACK_IN_JOINT_FRAME,
         )

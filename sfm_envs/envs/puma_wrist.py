@@ -90,8 +90,8 @@ class PumaWristEnv(gym.Env):
     sensor_kwargs:
         Extra ``StrainGaugeSensor`` settings, e.g. ``{"noise_std": 0, "quantize": False}``.
     control_dt, substeps:
-        Seconds per step (default 0.02 s, 50 Hz) and physics substeps per step (default 20,
-        i.e. a 1 kHz physics rate).
+        Seconds per step (default 0.02 s, 50 Hz) and physics substeps per step (default 10,
+        i.e. a 500 Hz physics rate).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
@@ -106,7 +106,7 @@ class PumaWristEnv(gym.Env):
         render_mode: str | None = None,
         sensor_kwargs: dict[str, Any] | None = None,
         control_dt: float = 0.02,
-        substeps: int = 20,
+        substeps: int = 10,
         max_linear_speed: float = 0.25,
         max_angular_speed: float = 1.5,
         max_joint_speed: float = 1.5,
