@@ -112,6 +112,8 @@ class Simulation:
     # -- time ------------------------------------------------------------------------------
     def step(self) -> None:
         """Advance ``control_dt`` seconds (``substeps`` physics steps)."""
+        if self.client is None:
+            raise RuntimeError("the simulation is closed; create a new environment.")
         step = self._step_fn
         for _ in range(self.substeps):
             step()

@@ -204,6 +204,8 @@ class PumaWristEnv(gym.Env):
         """Apply ``action`` for ``control_dt`` seconds. Returns the Gymnasium 5-tuple."""
         if not self._reset_done:
             raise RuntimeError("call reset() before step().")
+        if self.sim.client is None:
+            raise RuntimeError("the environment is closed; create a new one.")
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (6,):
             a = a.reshape(-1) if a.size == 6 else a
