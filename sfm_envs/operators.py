@@ -57,8 +57,11 @@ class ScriptedOperator:
     delay_steps:
         Reaction delay in environment steps (>= 0).
     wander_std, noise_std:
-        Standard deviations of the OU wander and the white noise, as fractions of full-scale
-        action (the action units of the environment).
+        Standard deviations of the OU wander and the white noise, as fractions of the
+        environment's full-scale command in the operator's own command space (the TCP twist
+        scales ``max_linear_speed``/``max_angular_speed`` for the contact operators, the joint
+        speed ``max_joint_speed`` for the calibrate operator), so they do not depend on the
+        control mode.
     wander_time:
         Correlation time of the wander, s.
     """
@@ -118,18 +121,26 @@ class ScriptedOperator:
             self.reset()
         self._buffer.append({k: np.array(v, dtype=np.float64) for k, v in observation.items()})
         seen = self._buffer[0]
-        action = self._command(seen)
+        command, kind = self._command(seen)
+        # imperfection in the operator's own command space, so it is the same in both controls
+        scale = self.env._scale if kind == "twist" else self.env.max_joint_speed
         self._wander = self._alpha * self._wander + np.sqrt(1 - self._alpha**2) * \
             self.wander_std * self._rng.standard_normal(6)
-        action = action + self._wander
+        command = command + self._wander * scale
         if not deterministic:
-            action = action + self.noise_std * self._rng.standard_normal(6)
+            command = command + self.noise_std * scale * self._rng.standard_normal(6)
+        if kind == "twist":
+            action = self._from_tool_twist(command, seen)
+        else:
+            action = self._from_joint_velocity(command, seen)
         self.steps += 1
         out = np.clip(action, -1.0, 1.0).astype(np.float32)
         return (out[None, :] if batched else out), state
 
     # -- helpers for subclasses ------------------------------------------------------------
-    def _command(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+    def _command(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, str]:
+        """``(command, kind)``: a tool twist (m/s, rad/s; ``"twist"``) or joint velocities
+        (rad/s; ``"joint"``)."""
         raise NotImplementedError
 
     def _from_tool_twist(self, twist_tool: np.ndarray, obs: dict[str, np.ndarray]) -> np.ndarray:
@@ -210,11 +221,10 @@ class CalibrateOperator(ScriptedOperator):
         qd[5] = self.spin_amplitude * w * np.cos(w * t)
         return q, qd
 
-    def _command(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+    def _command(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, str]:
         t = self.steps * self.dt
         q_plan, qd_plan = self.plan(t)
-        qd = qd_plan + self.gain * (q_plan - obs["joint_pos"])
-        return self._from_joint_velocity(qd, obs)
+        return qd_plan + self.gain * (q_plan - obs["joint_pos"]), "joint"
 
 
 class DampingOperator(ScriptedOperator):
@@ -263,10 +273,9 @@ class DampingOperator(ScriptedOperator):
             self._tare = np.array(gauges, dtype=float)
         return self._to_tcp @ (self._calibration @ (gauges - self._tare))
 
-    def _command(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+    def _command(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, str]:
         w = self.wrench_estimate(obs["gauges"])
-        twist = self.K_d @ (w - self.w_ref)
-        return self._from_tool_twist(twist, obs)
+        return self.K_d @ (w - self.w_ref), "twist"
 
 
 def make_operator(env: gym.Env, task: str | None = None, **kwargs: Any) -> ScriptedOperator:
