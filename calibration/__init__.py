@@ -3,6 +3,7 @@
 Pure numpy/scipy; no PyBullet. See ``DESIGN.md`` for the maths and the paper's equations.
 """
 
+from calibration.collaborative import CollaborativeCalibrator
 from calibration.exceptions import (
     AmbiguousOrientationError,
     CalibrationError,
@@ -12,6 +13,7 @@ from calibration.exceptions import (
     NotFittedError,
     NotPositiveDefiniteError,
     RankDeficiencyError,
+    UnidentifiableError,
     WeakRankGapWarning,
 )
 from calibration.factorization import Factorization, factorize
@@ -24,6 +26,7 @@ __all__ = [
     "Calibration",
     "CalibrationError",
     "CalibrationFileError",
+    "CollaborativeCalibrator",
     "DegenerateKnownLoadsError",
     "Factorization",
     "InsufficientExcitationError",
@@ -32,6 +35,7 @@ __all__ = [
     "NotPositiveDefiniteError",
     "RankDeficiencyError",
     "ShapeFromMotionCalibrator",
+    "UnidentifiableError",
     "WeakRankGapWarning",
     "factorize",
 ]

@@ -14,6 +14,7 @@ __all__ = [
     "DegenerateKnownLoadsError",
     "NotPositiveDefiniteError",
     "NotFittedError",
+    "UnidentifiableError",
     "CalibrationFileError",
     "WeakRankGapWarning",
 ]
@@ -41,6 +42,10 @@ class DegenerateKnownLoadsError(CalibrationError):
 
 class NotPositiveDefiniteError(CalibrationError):
     """The metric (ellipsoid) solution is not positive definite beyond what clipping may repair."""
+
+
+class UnidentifiableError(CalibrationError):
+    """The set-up leaves a family of calibrations that fit the data equally well."""
 
 
 class NotFittedError(CalibrationError, AttributeError):
