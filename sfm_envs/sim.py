@@ -54,7 +54,14 @@ class Simulation:
         self.client: BulletClient | None = BulletClient(
             connection_mode=pybullet.GUI if gui else pybullet.DIRECT
         )
-        c = self.client
+        self._configure()
+        self._step_fn = self.client.stepSimulation
+        if gui:
+            self.client.configureDebugVisualizer(pybullet.COV_ENABLE_GUI, 0)
+
+    def _configure(self) -> None:
+        """Empty the world and apply this object's gravity and engine settings."""
+        c = self._require()
         c.resetSimulation()
         c.setGravity(0.0, 0.0, -self.gravity)
         c.setPhysicsEngineParameter(
@@ -68,9 +75,14 @@ class Simulation:
             deterministicOverlappingPairs=1,
             jointFeedbackMode=pybullet.JOINT_FEEDBACK_IN_JOINT_FRAME,
         )
-        self._step_fn = c.stepSimulation
-        if gui:
-            c.configureDebugVisualizer(pybullet.COV_ENABLE_GUI, 0)
+
+    def reset_world(self) -> None:
+        """Remove every body and saved state (``resetSimulation``); keep the settings above.
+
+        For environments whose world changes between episodes (a new arena): the rebuilt world
+        is then the same as in a freshly created :class:`Simulation`.
+        """
+        self._configure()
 
     # -- world building --------------------------------------------------------------------
     def load_urdf_text(self, text: str, **kwargs: object) -> int:
