@@ -87,10 +87,21 @@ class _Side:
         self.to_x = np.sqrt(n) / sigma
         self.x = self.fac.motion * np.sqrt(n / sigma)
         self.mean = self.fac.mean if bias else np.zeros(self.n_gauges)
+        self.noise_var_x = (self.fac.diagnostics["noise_std"] * self.to_x) ** 2
 
     def coords(self, Z: np.ndarray) -> np.ndarray:
         """Whitened coordinates ``x (k, d)`` of readings ``Z (k, p)``."""
         return ((Z - self.mean) @ self.fac.basis) * self.to_x
+
+    def residual_variance(self, part: np.ndarray) -> np.ndarray:
+        """Variance ``(n,)`` of ``q(x_i)`` from the gauge noise, to first order:
+        ``∇qᵀ Σ_x ∇q`` with ``∇q = 2 (Q x + b)`` and ``Σ_x`` the noise of the coordinates."""
+        nq = len(_pairs(D))
+        Q = np.zeros((D, D))
+        for k, (i, j) in enumerate(_pairs(D)):
+            Q[i, j] = Q[j, i] = part[k] if i == j else part[k] / 2.0
+        grad = 2.0 * self.x @ Q + (part[nq:] if self.bias else 0.0)
+        return grad**2 @ self.noise_var_x
 
     def reconstruction(self) -> np.ndarray:
         """The readings projected on the load subspace, ``(n, p)``."""
@@ -120,6 +131,9 @@ class CollaborativeCalibrator:
     null_tol: relative singular value below which a direction of the homogeneous system counts as
         null. By default ``max(1e-8, 30 x`` the relative gauge noise of the data).
     max_iter, tol: limits of the alternation.
+    reweight: passes of Sampson reweighting after the first solution: each row of the constraint
+        is divided by the standard deviation of its residual, which grows with the force
+        magnitude, so strong and weak presses count by their real precision. 0 = plain.
 
     Fitted attributes
     -----------------
@@ -141,6 +155,7 @@ class CollaborativeCalibrator:
         null_tol: float | None = None,
         max_iter: int = 5000,
         tol: float = 1e-12,
+        reweight: int = 2,
         force_unit: str = "N",
     ) -> None:
         self.bias = bias
@@ -148,6 +163,7 @@ class CollaborativeCalibrator:
         self.null_tol = null_tol
         self.max_iter = max_iter
         self.tol = tol
+        self.reweight = reweight
         self.force_unit = force_unit
 
     # --------------------------------------------------------------------------------------
@@ -189,68 +205,76 @@ class CollaborativeCalibrator:
             )
         a, b = _Side("a", Z_a, self.bias), _Side("b", Z_b, self.bias)
         self._sides = (a, b)
+        t0 = time.perf_counter()
         A = np.hstack([_quad_lin(a.x, self.bias), -_quad_lin(b.x, self.bias)]
                       + ([np.ones((n, 1))] if self.bias else []))
-        col = np.linalg.norm(A, axis=0)
-        evals, evecs = np.linalg.eigh((A / col).T @ (A / col))
-        sv = np.sqrt(np.clip(evals, 0.0, None))[::-1] / np.sqrt(max(evals[-1], 1e-300))
-        basis = (evecs[:, ::-1] / col[:, None])  # columns ordered by decreasing singular value
+        sv, basis = _null_basis(A)
         noise_rel = max(
             s.fac.diagnostics["noise_std"] / np.sqrt(np.mean(s.fac.singular_values[:D] ** 2)
                                                      / n) for s in (a, b)
         )
         tol = self.null_tol if self.null_tol is not None else max(1e-8, 30.0 * noise_rel)
         null_dim = max(1, int(np.sum(sv < tol)))
-        null = basis[:, n_unknowns - null_dim:]
         self.diagnostics_ = {
             "null_space_dim": null_dim,
             "n_unknowns": n_unknowns,
             "constraint_singular_values": sv,
             "null_tol": tol,
         }
-
         rows, rhs, given = self._constraints(a, b, m_side, n_unknowns, known_loads, tare,
                                              known_loads_b, tare_b, anchor)
-        t0 = time.perf_counter()
-        if rows:
-            K = np.vstack(rows)
-            k = np.asarray(rhs)
-            KN = K @ null
-            ksv = np.linalg.svd(KN, compute_uv=False)
-            pinned = int(np.sum(ksv > 1e-9 * max(ksv[0], 1e-300))) if ksv.size else 0
-            if pinned < null_dim:
-                raise UnidentifiableError(
-                    f"the equal-magnitude constraint leaves a {null_dim}-dimensional family of "
-                    f"calibrations and {given} pin only {pinned} of its dimensions. Give three "
-                    "non-coplanar known loads with tare readings (tare=), four affinely "
-                    "independent known loads, or anchor= (a sensor's own constant-mass SfM fit)."
-                )
-            phi = np.linalg.lstsq(KN, k, rcond=None)[0]
-            theta = null @ phi
-            if self.method == "alternating" and null_dim == 1:
-                theta = self._alternate(A, m_side)
-                theta *= float(np.linalg.lstsq(K @ theta[:, None], k, rcond=None)[0][0])
-        else:
-            if null_dim > 1:
-                raise UnidentifiableError(
-                    f"the equal-magnitude constraint leaves a {null_dim}-dimensional family of "
-                    "calibrations (the sensors' relative orientation is constant, so any shared "
-                    "linear map keeps the magnitudes equal). Give three non-coplanar known loads "
-                    "with tare readings (tare=), four affinely independent known loads, or "
-                    "anchor= (a sensor's own constant-mass SfM fit)."
-                )
-            theta = null[:, 0]
-            if self.method == "alternating":
-                theta = self._alternate(A, m_side)
-            # unit: mean squared magnitude of sensor a over the data is 1
-            qa = _quad_lin(a.x, self.bias) @ theta[:m_side]
-            theta = theta / np.mean(qa)  # also fixes the sign
+        if not rows and null_dim > 1:
+            raise UnidentifiableError(
+                f"the equal-magnitude constraint leaves a {null_dim}-dimensional family of "
+                "calibrations (the sensors' relative orientation is constant, so any shared "
+                "linear map keeps the magnitudes equal). Give three non-coplanar known loads "
+                "with tare readings (tare=), four affinely independent known loads, or "
+                "anchor= (a sensor's own constant-mass SfM fit)."
+            )
+        weights = np.ones(n)
+        theta = np.zeros(n_unknowns)
+        for sweep in range(self.reweight + 1):
+            if sweep:
+                # Sampson weights: 1 / std of each row's residual q_a(x_a) - q_b(x_b), which
+                # grows with the force magnitude (∇q = 2(Qx + b)).
+                weights = 1.0 / np.sqrt(
+                    sum(side.residual_variance(part) for side, part in
+                        ((a, theta[:m_side]), (b, theta[m_side:2 * m_side]))) + 1e-300)
+                _, basis = _null_basis(A * weights[:, None])
+            null = basis[:, n_unknowns - null_dim:]
+            if rows:
+                theta = self._pin(null, np.vstack(rows), np.asarray(rhs), null_dim, given)
+                if self.method == "alternating" and null_dim == 1:
+                    theta = self._alternate(A * weights[:, None], m_side)
+                    theta = self._pin(theta[:, None], np.vstack(rows), np.asarray(rhs), 1, given)
+            else:
+                theta = null[:, 0]
+                if self.method == "alternating":
+                    theta = self._alternate(A * weights[:, None], m_side)
+                # unit: the mean squared magnitude of sensor a over the data is 1
+                theta = theta / np.mean(_quad_lin(a.x, self.bias) @ theta[:m_side])
         self.diagnostics_["seconds"] = time.perf_counter() - t0
         mags = A @ theta
         self.diagnostics_["constraint_residual_rms"] = float(
             np.sqrt(np.mean(mags**2)) / np.mean(_quad_lin(a.x, self.bias) @ theta[:m_side]))
         self._finish(a, b, theta, m_side, bool(rows), known_loads, known_loads_b, anchor)
         return self
+
+    @staticmethod
+    def _pin(null: np.ndarray, K: np.ndarray, k: np.ndarray, null_dim: int,
+             given: str) -> np.ndarray:
+        """The member of the null space that satisfies the known-load equations ``K θ = k``."""
+        KN = K @ null
+        ksv = np.linalg.svd(KN, compute_uv=False)
+        pinned = int(np.sum(ksv > 1e-9 * max(ksv[0], 1e-300))) if ksv.size else 0
+        if pinned < null_dim:
+            raise UnidentifiableError(
+                f"the equal-magnitude constraint leaves a {null_dim}-dimensional family of "
+                f"calibrations and {given} pin only {pinned} of its dimensions. Give three "
+                "non-coplanar known loads with tare readings (tare=), four affinely "
+                "independent known loads, or anchor= (a sensor's own constant-mass SfM fit)."
+            )
+        return null @ np.linalg.lstsq(KN, k, rcond=None)[0]
 
     # --------------------------------------------------------------------------------------
     def _constraints(self, a: _Side, b: _Side, m_side: int, n_unknowns: int,
@@ -450,6 +474,16 @@ class CollaborativeCalibrator:
         """Forces ``(F_a (n, 3), F_b (n, 3))``, each in the frame its calibration names."""
         check_fitted(self, "calibrations_")
         return self.calibrations_[0].apply(Z_a), self.calibrations_[1].apply(Z_b)
+
+
+def _null_basis(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Relative singular values (descending) of ``A (n, m)`` with unit-norm columns, and the
+    matching right singular vectors in the original column units ``(m, m)``."""
+    col = np.linalg.norm(A, axis=0)
+    col[col == 0] = 1.0
+    evals, evecs = np.linalg.eigh((A / col).T @ (A / col))
+    sv = np.sqrt(np.clip(evals, 0.0, None))[::-1] / np.sqrt(max(evals[-1], 1e-300))
+    return sv, evecs[:, ::-1] / col[:, None]
 
 
 def _gram_row(u: np.ndarray, v: np.ndarray) -> np.ndarray:
