@@ -171,7 +171,12 @@ class PumaWristEnv(gym.Env):
             "tool_pose": spaces.Box(self._pose_lo, self._pose_hi, dtype=np.float32),
         })
         self.action_space = spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
-        self._gauge_lo, self._gauge_hi = np.float32(lo), np.float32(hi)
+        self._adc_limit = float(self.sensor.adc_limit)
+        self._flat_lo = np.concatenate(([lo] * p, self._pos_lo, -self._vel_hi, self._pose_lo))
+        self._flat_hi = np.concatenate(([hi] * p, self._pos_hi, self._vel_hi, self._pose_hi))
+        self._splits = (p, p + 6, p + 12)
+        self._contact = 0.0
+        self._tilt = 0.0
         self._steps = 0
         self._hold = 0
         self._wrench = np.zeros(6)
@@ -206,7 +211,7 @@ class PumaWristEnv(gym.Env):
             raise RuntimeError("call reset() before step().")
         if self.sim.client is None:
             raise RuntimeError("the environment is closed; create a new one.")
-        a = np.asarray(action, dtype=np.float64)
+        a = np.array(action, dtype=np.float64)
         if a.shape != (6,):
             a = a.reshape(-1) if a.size == 6 else a
             if a.shape != (6,):
@@ -214,17 +219,17 @@ class PumaWristEnv(gym.Env):
                     f"action has shape {np.shape(action)}; expected (6,) in [-1, 1] "
                     f"({'TCP twist [v; omega]' if self.control == 'twist' else 'joint speeds'})."
                 )
-        if not np.all(np.isfinite(a)):
+        total = float(a.sum())
+        if total != total or abs(total) == np.inf:  # NaN or inf somewhere (cheap test)
             raise ValueError(
                 f"action {np.asarray(action).tolist()} contains NaN or inf; actions must be "
                 "finite numbers in [-1, 1] (check the policy's output)."
             )
-        a = np.clip(a, -1.0, 1.0)
+        np.minimum(np.maximum(a, -1.0, out=a), 1.0, out=a)
         robot = self.robot
         if self.control == "twist":
-            twist = a * self._scale
-            rot = self._rot
-            twist_world = np.concatenate((rot @ twist[:3], rot @ twist[3:]))
+            # [v; omega] in the tool frame -> world: rotate both halves in one product
+            twist_world = (self._rot @ (a * self._scale).reshape(2, 3).T).T.ravel()
             qd = robot.twist_to_joint_velocities(twist_world, self.dls_damping)
         else:
             qd = a * self.max_joint_speed
@@ -290,30 +295,42 @@ class PumaWristEnv(gym.Env):
         c.resetBasePositionAndOrientation(self.table, centre.tolist(), quat.tolist())
         self._table_normal = normal
 
-    def _observe(self) -> dict[str, np.ndarray]:
+    def _observe(self, fresh: bool = True) -> dict[str, np.ndarray]:
         q, qd, wrench = self.robot.read()
-        tcp, quat, rot = self.robot.tcp_pose()
+        tcp, quat, rot = self.robot.tcp_pose(fresh)
         self._rot = rot
         self._wrench = wrench
         gauges = self.sensor.measure(wrench, rng=self.np_random)
         self._gauges = gauges
-        pose = np.concatenate((tcp, quat))
-        return {
-            "gauges": np.clip(gauges, self._gauge_lo, self._gauge_hi).astype(np.float32),
-            "joint_pos": np.clip(q, self._pos_lo, self._pos_hi).astype(np.float32),
-            "joint_vel": np.clip(qd, -self._vel_hi, self._vel_hi).astype(np.float32),
-            "tool_pose": np.clip(pose, self._pose_lo, self._pose_hi).astype(np.float32),
-        }
+        # one fresh float32 buffer per step, clipped once; the entries are views of it
+        flat = np.concatenate((gauges, q, qd, tcp, quat))
+        np.minimum(np.maximum(flat, self._flat_lo, out=flat), self._flat_hi, out=flat)
+        flat = flat.astype(np.float32)
+        s = self._splits
+        self._update_task_state()
+        return {"gauges": flat[:s[0]], "joint_pos": flat[s[0]:s[1]],
+                "joint_vel": flat[s[1]:s[2]], "tool_pose": flat[s[2]:]}
+
+    def _update_task_state(self) -> None:
+        if self.task == "calibrate":
+            return
+        rot = self._rot
+        g_s = rot.T @ self.gravity_world
+        # axial contact force: the tool's weight removed, pushing along the tool's +z
+        self._contact = -(self._wrench[2] - self.robot.distal_mass * g_s[2])
+        if self.task == "accommodate":
+            cosang = -(rot[0, 2] * self._table_normal[0] + rot[1, 2] * self._table_normal[1]
+                       + rot[2, 2] * self._table_normal[2])
+            self._tilt = float(np.arccos(min(1.0, max(-1.0, cosang))))
 
     def contact_force(self) -> float:
-        """Axial contact force (N, >= 0 when pushing): tool weight removed, along -z of the tool."""
-        contact = self._wrench[:3] - self.robot.distal_mass * self.gravity_in_sensor()
-        return float(-contact[2])
+        """Axial contact force (N, >= 0 when pushing) after the last step: the tool's weight
+        removed, the component pushing along the tool's +z (contact tasks)."""
+        return float(self._contact)
 
     def tilt_error(self) -> float:
-        """Angle (rad) between the tool's -z axis and the table normal."""
-        cosang = float(np.clip(-self._rot[:, 2] @ self._table_normal, -1.0, 1.0))
-        return float(np.arccos(cosang))
+        """Angle (rad) between the tool's z axis and the table's inward normal (accommodate)."""
+        return float(self._tilt)
 
     def _evaluate(self) -> tuple[float, bool, bool]:
         if self.task == "calibrate":
@@ -334,14 +351,15 @@ class PumaWristEnv(gym.Env):
         return float(reward), bool(success), bool(success)
 
     def _info(self, success: bool) -> dict[str, Any]:
+        g = self._gauges
         info: dict[str, Any] = {
-            "wrench": self._wrench.copy(),
-            "saturated": bool(np.any(self.sensor.saturated(self._gauges))),
+            "wrench": self._wrench,  # a fresh array every step
+            "saturated": bool(max(g.max(), -g.min()) >= self._adc_limit),
             "time": self._steps * self.sim.control_dt,
         }
         if self.task != "calibrate":
-            info["contact_force"] = self.contact_force()
+            info["contact_force"] = float(self._contact)
             info["is_success"] = bool(success)
         if self.task == "accommodate":
-            info["tilt_error"] = self.tilt_error()
+            info["tilt_error"] = float(self._tilt)
         return info

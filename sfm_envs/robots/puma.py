@@ -25,6 +25,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import pybullet
+from scipy.linalg.lapack import dposv
 
 from sfm_envs.assets import make_puma_urdf as spec
 from sfm_envs.sim import Simulation
@@ -102,11 +103,12 @@ class Puma560:
         self._get_joint_states = c.getJointStates
         self._get_link_state = c.getLinkState
         self._jacobian = c.calculateJacobian
+        self._matrix_from_quaternion = c.getMatrixFromQuaternion
         self._motor = c.setJointMotorControlArray
         self._zeros6 = [0.0] * 6
         self._q = np.zeros(6)
         self._qd = np.zeros(6)
-        self._raw = np.zeros(6)
+        self.last_command = np.zeros(6)
 
     # -- state -----------------------------------------------------------------------------
     def reset_joints(self, q: Sequence[float]) -> None:
@@ -130,31 +132,40 @@ class Puma560:
         self._q, self._qd = q, qd
         return q, qd, wrench
 
-    def sensor_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        """Sensor-frame origin (3,) m and orientation quaternion (x, y, z, w) in the world."""
-        ls = self._get_link_state(self.body, self.tool_link, computeForwardKinematics=1)
-        return np.asarray(ls[4], dtype=float), np.asarray(ls[5], dtype=float)
+    def sensor_pose(self, fresh: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Sensor-frame origin (3,) m and orientation quaternion (x, y, z, w) in the world.
 
-    def tcp_pose(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """TCP position (3,) m, tool quaternion (x, y, z, w) and rotation (3, 3), world frame."""
-        pos, quat = self.sensor_pose()
-        rot = quat_to_matrix(quat)
-        return pos + rot @ TCP_OFFSET, quat, rot
+        ``fresh=False`` skips PyBullet's forward-kinematics pass and returns the link pose as
+        of the last ``stepSimulation`` (exact right after a step, stale after a joint reset).
+        """
+        ls = self._get_link_state(self.body, self.tool_link, computeForwardKinematics=fresh)
+        return np.array(ls[4]), np.array(ls[5])
+
+    def tcp_pose(self, fresh: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """TCP position (3,) m, tool quaternion (x, y, z, w) and rotation (3, 3), world frame.
+
+        ``fresh`` as in :meth:`sensor_pose`.
+        """
+        ls = self._get_link_state(self.body, self.tool_link, computeForwardKinematics=fresh)
+        quat = np.array(ls[5])
+        rot = np.array(self._matrix_from_quaternion(ls[5])).reshape(3, 3)
+        return np.array(ls[4]) + rot @ TCP_OFFSET, quat, rot
 
     def jacobian(self, q: np.ndarray | None = None) -> np.ndarray:
         """Geometric Jacobian (6, 6) of the TCP, world frame: rows ``[v; omega]`` per ``qdot``.
 
         ``q`` defaults to the angles of the last :meth:`read`.
         """
-        q = self._q if q is None else q
-        lin, ang = self._jacobian(self.body, self.tool_link, self._tcp_in_com, list(q),
+        q = self._q if q is None else np.asarray(q, dtype=float)
+        lin, ang = self._jacobian(self.body, self.tool_link, self._tcp_in_com, q.tolist(),
                                   self._zeros6, self._zeros6)
-        return np.vstack((np.asarray(lin), np.asarray(ang)))
+        return np.array(lin + ang)
 
     # -- actuation -------------------------------------------------------------------------
     def command_joint_velocities(self, qd: np.ndarray) -> None:
         """Velocity motors (rad/s), clipped to the joint speed limits, torques to the limits."""
-        qd = np.clip(qd, -self.velocity_limits, self.velocity_limits)
+        qd = np.minimum(np.maximum(qd, -self.velocity_limits), self.velocity_limits)
+        self.last_command = qd
         self._motor(self.body, self.joint_ids, pybullet.VELOCITY_CONTROL,
                     targetVelocities=qd.tolist(), forces=self.effort_limits)
 
@@ -168,9 +179,12 @@ class Puma560:
         """
         jac = self.jacobian(q)
         jjt = jac @ jac.T
-        jjt[np.diag_indices(6)] += damping * damping
-        qd = jac.T @ np.linalg.solve(jjt, twist_world)
-        ratio = np.max(np.abs(qd) / self.velocity_limits)
+        jjt.flat[::7] += damping * damping
+        _, x, info = dposv(jjt, twist_world)  # Cholesky solve: J J^T + d^2 I is SPD
+        if info != 0:  # pragma: no cover - only if damping == 0 at a singularity
+            x = np.linalg.lstsq(jjt, twist_world, rcond=None)[0]
+        qd = jac.T @ x
+        ratio = float((np.abs(qd) / self.velocity_limits).max())
         if ratio > 1.0:
             qd = qd / ratio
         return qd

@@ -17,11 +17,24 @@ import sfm_envs
 from sfm_envs import ENV_IDS
 from sfm_envs.envs.puma_wrist import TASKS
 
-CASES = [(env_id, task) for env_id in ENV_IDS for task in TASKS]
+PUMA = "sfm_envs/PumaWrist-v0"
+# every registered id with its defaults, and PumaWrist-v0 once per task
+CASES = [(env_id, {}) for env_id in ENV_IDS if env_id != PUMA] + [
+    (PUMA, {"task": task}) for task in TASKS
+]
+CASE_IDS = [f"{env_id}-{kw.get('task', 'default')}" for env_id, kw in CASES]
 
 
-def make(env_id, task, **kwargs):
-    return gym.make(env_id, task=task, **kwargs)
+def make(env_id, task=None, **kwargs):
+    if task is not None:
+        kwargs["task"] = task
+    return gym.make(env_id, **kwargs)
+
+
+def flat(obs):
+    if isinstance(obs, dict):
+        return np.concatenate([np.ravel(obs[k]) for k in sorted(obs)])
+    return np.ravel(obs)
 
 
 def test_env_ids_are_registered_with_json_kwargs_and_time_limit():
@@ -32,9 +45,9 @@ def test_env_ids_are_registered_with_json_kwargs_and_time_limit():
         json.dumps(spec.kwargs)
 
 
-@pytest.mark.parametrize(("env_id", "task"), CASES)
-def test_gymnasium_and_sb3_checkers_pass_without_warnings(env_id, task):
-    env = make(env_id, task)
+@pytest.mark.parametrize(("env_id", "kwargs"), CASES, ids=CASE_IDS)
+def test_gymnasium_and_sb3_checkers_pass_without_warnings(env_id, kwargs):
+    env = make(env_id, **kwargs)
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -58,16 +71,16 @@ def test_joint_velocity_control_passes_the_checkers(control):
         env.close()
 
 
-@pytest.mark.parametrize(("env_id", "task"), CASES)
-def test_same_seed_same_observations_for_200_steps(env_id, task):
-    envs = [make(env_id, task) for _ in range(2)]
+@pytest.mark.parametrize(("env_id", "kwargs"), CASES, ids=CASE_IDS)
+def test_same_seed_same_observations_for_200_steps(env_id, kwargs):
+    envs = [make(env_id, **kwargs) for _ in range(2)]
     try:
-        rng = np.random.default_rng(0)
-        actions = rng.uniform(-0.3, 0.3, size=(200, 6)).astype(np.float32)
+        space = envs[0].action_space
+        space.seed(0)
+        actions = [space.sample() for _ in range(200)]
         obs = [e.reset(seed=123)[0] for e in envs]
         for a in actions:
-            for key in obs[0]:
-                np.testing.assert_array_equal(obs[0][key], obs[1][key])
+            np.testing.assert_array_equal(flat(obs[0]), flat(obs[1]))
             steps = [e.step(a) for e in envs]
             obs = [s[0] for s in steps]
             assert steps[0][1] == steps[1][1] and steps[0][2] == steps[1][2]
@@ -76,16 +89,23 @@ def test_same_seed_same_observations_for_200_steps(env_id, task):
         # and a different seed differs
         o3 = envs[1].reset(seed=124)[0]
         o1 = envs[0].reset(seed=123)[0]
-        assert not np.array_equal(o1["gauges"], o3["gauges"])
+        assert not np.array_equal(flat(o1), flat(o3))
     finally:
         for e in envs:
             e.close()
 
 
-def test_close_twice_and_use_after_close_is_clear():
-    env = make("sfm_envs/PumaWrist-v0", "calibrate")
+@pytest.mark.parametrize(("env_id", "kwargs"), CASES, ids=CASE_IDS)
+def test_close_twice(env_id, kwargs):
+    env = make(env_id, **kwargs)
     env.reset(seed=0)
     env.close()
+    env.close()
+
+
+def test_puma_use_after_close_is_a_clear_error():
+    env = make(PUMA, "calibrate")
+    env.reset(seed=0)
     env.close()
     with pytest.raises(RuntimeError, match="closed"):
         env.unwrapped.sim.step()
@@ -93,50 +113,53 @@ def test_close_twice_and_use_after_close_is_clear():
         env.step(np.zeros(6, dtype=np.float32))
 
 
-@pytest.mark.parametrize("task", TASKS)
-def test_rgb_array_render(task):
-    env = make("sfm_envs/PumaWrist-v0", task, render_mode="rgb_array")
+@pytest.mark.parametrize(("env_id", "kwargs"), CASES, ids=CASE_IDS)
+def test_rgb_array_render(env_id, kwargs):
+    env = make(env_id, render_mode="rgb_array", **kwargs)
     try:
         env.reset(seed=0)
         img = env.render()
         assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
-        assert img.shape[:2] == (240, 320)
-        assert img.std() > 5  # not a blank frame: the arm is in view
+        assert img.shape[0] >= 64 and img.shape[1] >= 64
+        assert img.std() > 5  # not a blank frame: the scene is in view
     finally:
         env.close()
 
 
-@pytest.mark.parametrize(("env_id", "task"), CASES)
+@pytest.mark.parametrize(("env_id", "kwargs"), CASES, ids=CASE_IDS)
 @pytest.mark.parametrize("kind", ["random", "extreme"])
-def test_random_and_extreme_actions_never_crash_or_nan(env_id, task, kind):
-    env = make(env_id, task, control="twist" if kind == "random" else "joint_velocity")
+def test_random_and_extreme_actions_never_crash_or_nan(env_id, kwargs, kind):
+    env = make(env_id, **kwargs)
     try:
-        env.action_space.seed(5)
+        space = env.action_space
+        space.seed(5)
         obs, _ = env.reset(seed=5)
         rng = np.random.default_rng(5)
         for _ in range(1000):
             if kind == "random":
-                a = env.action_space.sample()
-            else:
-                a = rng.choice([-1.0, 1.0], size=6).astype(np.float32) * 10  # beyond the box
+                a = space.sample()
+            else:  # bang-bang at the corners of the action box
+                a = np.where(rng.random(space.shape) < 0.5, space.low, space.high)
+                a = a.astype(space.dtype)
             obs, reward, terminated, truncated, info = env.step(a)
             assert env.observation_space.contains(obs)
+            assert np.all(np.isfinite(flat(obs)))
             assert isinstance(reward, float) and np.isfinite(reward)
             assert isinstance(terminated, bool) and isinstance(truncated, bool)
-            assert np.all(np.isfinite(info["wrench"]))
             if terminated or truncated:
                 obs, _ = env.reset()
     finally:
         env.close()
 
 
-def test_extreme_twist_actions_never_crash():
-    env = make("sfm_envs/PumaWrist-v0", "accommodate")
+@pytest.mark.parametrize("task", TASKS)
+def test_puma_actions_beyond_the_box_in_joint_velocity_control(task):
+    env = make(PUMA, task, control="joint_velocity")
     try:
         env.reset(seed=9)
         rng = np.random.default_rng(9)
         for _ in range(1000):
-            a = rng.choice([-1.0, 1.0], size=6).astype(np.float32)
+            a = rng.choice([-10.0, 10.0], size=6).astype(np.float32)  # clipped to [-1, 1]
             obs, reward, terminated, truncated, info = env.step(a)
             assert env.observation_space.contains(obs)
             assert np.all(np.isfinite(info["wrench"]))
@@ -146,15 +169,24 @@ def test_extreme_twist_actions_never_crash():
         env.close()
 
 
+@pytest.mark.parametrize(("env_id", "kwargs"), CASES, ids=CASE_IDS)
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
-def test_nan_action_is_a_clear_error(bad):
-    env = make("sfm_envs/PumaWrist-v0", "calibrate")
+def test_nan_action_is_a_clear_error(env_id, kwargs, bad):
+    env = make(env_id, **kwargs)
     try:
         env.reset(seed=0)
-        a = np.zeros(6, dtype=np.float32)
-        a[3] = bad
-        with pytest.raises(ValueError, match="NaN or inf"):
-            env.step(a)
+        a = np.array(env.action_space.sample(), dtype=np.float64)
+        a.flat[0] = bad
+        with pytest.raises(ValueError, match="NaN"):
+            env.step(a.astype(env.action_space.dtype))
+    finally:
+        env.close()
+
+
+def test_puma_wrong_action_shape_is_a_clear_error():
+    env = make(PUMA, "calibrate")
+    try:
+        env.reset(seed=0)
         with pytest.raises(ValueError, match="shape"):
             env.step(np.zeros(5, dtype=np.float32))
     finally:
@@ -238,3 +270,17 @@ def test_sfm_envs_imports_neither_calibration_nor_primordial():
             "bad = [m for m in sys.modules if m.split('.')[0] in ('calibration', 'primordial')];"
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_tool_pose_observation_is_the_fresh_forward_kinematics(task):
+    env = make("sfm_envs/PumaWrist-v0", task)
+    try:
+        env.reset(seed=2)
+        robot = env.unwrapped.robot
+        for _ in range(20):
+            obs, *_ = env.step(env.action_space.sample())
+            tcp, quat, _ = robot.tcp_pose(fresh=True)
+            np.testing.assert_allclose(obs["tool_pose"], np.r_[tcp, quat], atol=1e-6)
+    finally:
+        env.close()
