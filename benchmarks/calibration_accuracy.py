@@ -33,6 +33,7 @@ from sfm_envs.sensors import StrainGaugeSensor  # noqa: E402
 
 G = 9.81
 NOISE_LEVELS = {"low (2 counts)": 2.0, "high (8 counts)": 8.0}
+EXTRA_NOISE = {"very high (20 counts)": 20.0}  # part 1 only: where refinement stops paying
 REPEATS = 3  # training draws pooled per sensor in part 1
 COVERAGES = {"sphere": -1.0, "3/4 sphere": -0.5, "hemisphere": 0.0}  # min cos of polar angle
 
@@ -82,8 +83,9 @@ def part1(seeds: int, n: int) -> None:
           "pooled per sensor); test: noise-free readings "
           "of 2000 loads 0.5-1.5x over the whole sphere\n   (so only the calibration's own "
           "error counts); targets: sphere <= 1.6, 3/4 sphere <= 2.0")
-    variants = {"linear": "none", "radial": "radial", "orthogonal (ML)": "orthogonal"}
-    for noise_name, noise in NOISE_LEVELS.items():
+    variants = {"linear": "none", "radial": "radial", "orthogonal (ML)": "orthogonal",
+                "auto (default)": "auto"}
+    for noise_name, noise in {**NOISE_LEVELS, **EXTRA_NOISE}.items():
         for cov_name, min_cos in COVERAGES.items():
             ratios: dict[str, list[float]] = {k: [] for k in variants}
             for seed in range(seeds):
@@ -103,7 +105,7 @@ def part1(seeds: int, n: int) -> None:
                 for name in variants:
                     ratios[name].append(float(np.sqrt(sq[name] / sq["ls"])))
             for name in variants:
-                print(f"   noise {noise_name:16s} {cov_name:11s} {name:16s} {pct(ratios[name])}")
+                print(f"   noise {noise_name:21s} {cov_name:11s} {name:16s} {pct(ratios[name])}")
 
 
 # ------------------------------------------------------------------------------------------

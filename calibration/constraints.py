@@ -403,8 +403,12 @@ def refine_orthogonal(
         mu = max(mu / 10.0, 1e-12)
         if decrease <= tol * cost or cost <= floor:
             break
+    # B stays symmetric positive definite (steps that break it are rejected), so Q = B⁻² needs
+    # no clipping; clipping here, in unwhitened coordinates, would distort a sensor whose axes
+    # differ in sensitivity by more than √(1/CLIP_TOL).
     Binv = np.linalg.inv(B)
-    Q, info = _make_positive_definite(0.5 * (Binv @ Binv + (Binv @ Binv).T))
+    Q = 0.5 * (Binv @ Binv + (Binv @ Binv).T)
+    info = {"metric_eigenvalues": np.linalg.eigvalsh(Q), "clipped_eigenvalues": []}
     diagnostics = dict(start.diagnostics)
     diagnostics.update(info)
     diagnostics.update(

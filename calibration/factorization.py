@@ -26,6 +26,9 @@ __all__ = ["Factorization", "factorize", "choose_rank", "gram_moments"]
 #: A gap ``σ_r / σ_(r+1)`` below this draws a :class:`WeakRankGapWarning`.
 WEAK_GAP = 5.0
 
+#: With ``method="gram"``, singular values below this many ``√eps ‖Z‖_F`` are round-off.
+GRAM_ROUNDOFF = 30.0
+
 
 @dataclass(frozen=True)
 class Factorization:
@@ -131,6 +134,8 @@ def factorize(
         method = "gram" if n >= 4 * p else "svd"
     if method == "gram":
         gram, mean = gram_moments(Zs, center)
+        # ‖Z‖_F² of the *uncentred* data sets the round-off of the eigenvalues of ZᵀZ.
+        frob2 = float(np.trace(gram) + (n * (mean @ mean) if center else 0.0))
         evals, evecs = np.linalg.eigh(gram)
         order = np.argsort(evals)[::-1]
         sv = np.sqrt(np.clip(evals[order], 0.0, None))
@@ -155,7 +160,14 @@ def factorize(
                 f"{', centred' if center else ''}) supports at most rank {max_rank}: "
                 "record more samples or use more gauges than the rank."
             )
-    if sv[r - 1] <= sv[0] * 1e-12 or sv[r - 1] == 0.0:
+    if method == "gram":
+        # The Gram route squares the spectrum: its eigenvalues carry an absolute round-off of
+        # ~eps ‖Z‖_F², so singular values below ~√eps ‖Z‖_F are noise of the arithmetic (a
+        # direct SVD resolves ~eps σ_1). Measured: up to ~10 √eps ‖Z‖_F at n = 1e6.
+        roundoff = GRAM_ROUNDOFF * np.sqrt(np.finfo(float).eps * frob2)
+    else:
+        roundoff = sv[0] * 1e-12
+    if sv[r - 1] <= roundoff or sv[r - 1] == 0.0:
         raise RankDeficiencyError(
             f"singular value {r} is {sv[r - 1]:.3g}, at round-off level relative to σ_1="
             f"{sv[0]:.3g}: the data has rank below {r}. The motion does not excite {r} "

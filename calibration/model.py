@@ -130,7 +130,8 @@ class Calibration:
             raise CalibrationFileError(
                 f"{source}: not an sfm-toolkit calibration (expected \"format\": \"{FORMAT}\")."
             )
-        if data.get("version") != VERSION:
+        version = data.get("version")
+        if isinstance(version, bool) or version != VERSION:
             raise CalibrationFileError(
                 f"{source}: calibration file version {data.get('version')!r} is not supported "
                 f"(this toolkit reads version {VERSION}); re-save it with a matching toolkit."
@@ -158,6 +159,12 @@ class Calibration:
             text = path.read_text(encoding="utf-8")
         except FileNotFoundError as exc:
             raise CalibrationFileError(f"{path}: no such calibration file.") from exc
+        except UnicodeDecodeError as exc:
+            raise CalibrationFileError(f"{path}: not a UTF-8 text file ({exc}).") from exc
+        except OSError as exc:  # a directory, no permission, ...
+            raise CalibrationFileError(
+                f"{path}: cannot read the calibration file ({exc})."
+            ) from exc
         try:
             data = json.loads(text)
         except json.JSONDecodeError as exc:

@@ -78,8 +78,8 @@ class ShapeFromMotionCalibrator:
         ``benchmarks/calibration_accuracy.py``), ``"radial"`` (least squares on the magnitude
         errors), ``"none"`` (the linear moment solution only, noise-corrected; one pass over the
         data) or ``"auto"`` (default): ``"orthogonal"`` up to ``AUTO_ML_MAX_SAMPLES`` samples,
-        ``"none"`` above, where the linear solution is within a few per cent of it and keeps a
-        fit of 1e6 samples under 10 Gram passes.
+        ``"none"`` above (there the linear solution is within a few per cent of it, and a fit of
+        1e6 samples stays under 10 Gram passes).
     noise_correction: correct the linear fit's moments for the gauge noise estimated from the
         discarded singular values (adjusted least squares).
     channel_scale: ``(p,)`` per-gauge noise scale, when gauges are not equally noisy.
@@ -177,6 +177,7 @@ class ShapeFromMotionCalibrator:
         )
         linear = ellipsoid
         refine = self.refine
+        relative_noise = fac.diagnostics["noise_std"] / np.sqrt(np.sum(sigma**2) / n)
         if refine == "auto":
             refine = "orthogonal" if n <= AUTO_ML_MAX_SAMPLES else "none"
         if refine == "radial":
@@ -205,6 +206,7 @@ class ShapeFromMotionCalibrator:
             "singular_values": sv,
             "gap": fac.gap,
             "noise_std_counts": fac.diagnostics["noise_std"],
+            "relative_noise": float(relative_noise),
             "constraint_condition": linear.diagnostics["constraint_condition"],
             "clipped_eigenvalues": ellipsoid.diagnostics.get("clipped_eigenvalues", []),
             "refinement": refine,
@@ -253,7 +255,7 @@ class ShapeFromMotionCalibrator:
         self.calibration_ = self._calibration(C, z0, "arbitrary", "unit")
         self.alignment_: Alignment | None = None
         if known_loads is not None:
-            self.align(*known_loads, prior=prior, Z_prior=Z)
+            self.align(*known_loads, prior=prior)
         return self
 
     def align(
@@ -266,7 +268,8 @@ class ShapeFromMotionCalibrator:
         """Orient and scale the fitted calibration by known loads ``F_known (k, d)``.
 
         ``Z_prior (m, p)``: readings on which the prior's handedness is compared (default: the
-        known readings themselves).
+        readings that the unit-frame calibration maps to its axes, which compares the prior and
+        the fit on the whole load subspace).
         """
         check_fitted(self)
         d = self.force_dim
@@ -290,7 +293,12 @@ class ShapeFromMotionCalibrator:
                     f"prior has shape {prior.shape}; expected a nominal calibration matrix "
                     f"({d}, {cal.n_gauges})."
                 )
-            Zp = Zk if Z_prior is None else as_matrix("Z_prior", Z_prior, cols=cal.n_gauges)
+            if Z_prior is None:
+                # readings that the unit-frame calibration maps to its own axes: comparing the
+                # prior there compares the two matrices on the load subspace, without data
+                Zp = cal.bias_ + np.linalg.pinv(cal.matrix_).T
+            else:
+                Zp = as_matrix("Z_prior", Z_prior, cols=cal.n_gauges)
             prior_U = cal.apply(Zp)
             prior_F = (Zp - cal.bias_) @ prior.T
         alignment = procrustes_align(U, Fk, prior_U=prior_U, prior_F=prior_F)
