@@ -33,10 +33,13 @@ from sfm_envs.operators import make_operator
 ENV_ID = "sfm_envs/PumaWrist-v0"
 
 
+ENV_KWARGS: dict[str, object] = {}
+
+
 def record_actions(task: str, n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The scripted operator's actions for ``n`` steps, the joint-velocity commands the
     environment sent to the motors for them, and the steps after which it reset."""
-    env = gym.make(ENV_ID, task=task)
+    env = gym.make(ENV_ID, task=task, **ENV_KWARGS)
     op = make_operator(env, seed=seed)
     obs, _ = env.reset(seed=seed)
     actions = np.zeros((n, 6), dtype=np.float32)
@@ -57,7 +60,7 @@ def record_actions(task: str, n: int, seed: int) -> tuple[np.ndarray, np.ndarray
 
 def time_env(task: str, actions: np.ndarray, seed: int) -> tuple[float, int]:
     """Seconds spent in ``env.step`` for all ``actions``, and the number of resets."""
-    env = gym.make(ENV_ID, task=task)
+    env = gym.make(ENV_ID, task=task, **ENV_KWARGS)
     env.reset(seed=seed)
     step = env.step
     spent = 0.0
@@ -78,7 +81,7 @@ def time_bare(task: str, commands: np.ndarray, resets: np.ndarray, seed: int
     """Seconds spent in the bare ``stepSimulation`` calls (``substeps`` per control step) of
     the same world replaying the same motor commands, so that it goes through the same motion
     and the same contacts. Only the ``stepSimulation`` calls are timed."""
-    env = gym.make(ENV_ID, task=task)
+    env = gym.make(ENV_ID, task=task, **ENV_KWARGS)
     env.reset(seed=seed)
     u = env.unwrapped
     step = u.sim.client.stepSimulation
@@ -103,7 +106,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=3000, help="env steps per run")
     parser.add_argument("--repeats", type=int, default=5, help="interleaved runs; best kept")
+    parser.add_argument("--substeps", type=int, default=None,
+                        help="override the environment's physics substeps per step")
     args = parser.parse_args()
+    if args.substeps is not None:
+        ENV_KWARGS["substeps"] = args.substeps
     pinned = "no"
     if hasattr(os, "sched_setaffinity"):
         try:
@@ -116,7 +123,8 @@ def main() -> None:
 
     print(f"# {ENV_ID}, DIRECT, python {platform.python_version()}, "
           f"pybullet API {pybullet.getAPIVersion()}, pinned: {pinned}")
-    print(f"# {args.steps} env steps per run, best of {args.repeats} interleaved runs")
+    print(f"# {args.steps} env steps per run, best of {args.repeats} interleaved runs, "
+          f"env kwargs {ENV_KWARGS or 'default'}")
     header = (f"{'task':<13} {'env steps/s':>11} {'bare ctrl-steps/s':>17} "
               f"{'bare stepSim/s':>14} {'substeps':>8} {'overhead':>9} {'resets':>6}")
     print(header)
