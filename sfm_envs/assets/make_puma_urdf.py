@@ -22,7 +22,9 @@ Conventions
   ``r_i`` and inertia ``I_i`` (given in DH frame ``{i}``) are mapped into ``link{i}``.
 * ``base_link`` is DH frame ``{0}`` on the mounting surface (z up).
 * Zero masses get ``MIN_MASS`` and zero principal inertias ``MIN_INERTIA`` (Bullet needs them
-  positive). Link 1's mass is 0 in the sources (it does not enter the dynamics).
+  positive). Link 1's mass is 0 in the sources (it does not enter the dynamics). The published
+  inertias of links 1 and 3 violate the triangle inequality, which Bullet answers by zeroing
+  them; :func:`physical_inertia` raises the smallest moment just enough.
 * Motor armature inertia, gear ratios and friction of the sources are not modelled: joints are
   driven by PyBullet velocity motors with the effort limits below.
 * The wrist force/torque sensor: a fixed joint ``ft_sensor`` from ``link6`` to ``tool`` at
@@ -113,9 +115,10 @@ def physical_inertia(inertia6: Sequence[float]) -> tuple[float, ...]:
 
     Zero principal moments become ``MIN_INERTIA``. The published values of links 1 and 3 violate
     the triangle inequality (``Iyy > Ixx + Izz``), which Bullet answers by zeroing the inertia; the
-    smallest moment is raised just enough (+1 %) to make the tensor physical. Link 1 only turns
-    about its y axis (joint 1), so its Ixx, Izz never enter the dynamics; link 3's Izz rises from
-    0.0125 to 0.0203 kg m^2.
+    smallest moment is raised just enough (+1 % of the deficit) to make the tensor physical, until
+    no inequality is violated. Link 1 only turns about its y axis (joint 1), so its Ixx and Izz
+    (raised to 0.353 and 0.0035 kg m^2) never enter the dynamics; link 3's Izz rises from 0.0125
+    to 0.0201 kg m^2.
     """
     d = [max(float(v), MIN_INERTIA) for v in inertia6[:3]]
     for _ in range(4):

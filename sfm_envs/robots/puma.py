@@ -16,7 +16,28 @@ with ``g_s`` gravity (m/s^2) in the sensor frame; a contact force ``F`` on the t
 ``F`` and ``p x F``. PyBullet reports the fixed joint's reaction in the joint frame
 (``JOINT_FEEDBACK_IN_JOINT_FRAME``), which is the child's *inertial* (principal-axis) frame
 orientation at the joint origin, with the opposite sign; :meth:`read` rotates it into the sensor
-frame and flips the sign.
+frame and flips the sign. (Bullet diagonalises a link's inertia, so with an off-axis proof mass
+that frame is *not* the URDF link frame; ignoring this rotated the reading by up to ~60 degrees.)
+
+Set-up and the fixed-base contact pitfall (PyBullet 3.2.7)
+    A fixed-base multibody resolves contact forces only along directions its joints can move:
+    a link fixed straight to a fixed base overlaps a static box yet gets no contact force (a
+    test reproduces this). Here the tool sits behind six revolute joints with velocity motors
+    (``VELOCITY_CONTROL`` up to the effort limits), and contacts with static (mass 0) bodies are
+    resolved and read at every pose tested, including the stretched-arm singularity; the tests
+    in ``tests/envs/test_wrist_sensor.py`` guard this. A floating base pinned by a fixed
+    constraint was tried too: it cost about 2-3x the physics time, drifted (~1e-5 m), broke
+    ``calculateInverseDynamics`` and let the arm slip away in the singular wall contact, so the
+    base is fixed.
+
+Solver settings (see :class:`~sfm_envs.sim.Simulation`): Bullet's default early exit of the
+constraint solver left the velocity motors creeping at ~6e-4 rad/s and the correction impulses
+showed in the reaction (0.5 % of the payload weight at 1 kHz); with a 1e-9 residual the static
+reading matches ``m g`` and ``r x m g`` to ~1e-5 relative.
+
+Sensor range: the wrench is unbounded in the simulation (an impact at full speed reads hundreds
+of N); the gauges saturate at the ADC limit instead (:class:`~sfm_envs.sensors.StrainGaugeSensor`,
+±32767 counts; about ±100 N / ±10 N·m full scale for a typical gauge).
 """
 
 from __future__ import annotations

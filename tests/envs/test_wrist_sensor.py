@@ -183,3 +183,65 @@ def test_noisy_counts_use_the_env_rng_and_sensor_is_fixed_across_resets():
         assert not np.allclose(other.unwrapped.sensor.true_shape, shape)
     finally:
         other.close()
+
+
+def test_contact_along_a_singular_direction_is_still_read():
+    """Arm stretched (elbow singularity): the joints cannot move the tool radially, yet the
+    contact with a static wall is resolved and read (the known pitfall: a link whose joints
+    cannot move along the contact normal got no contact force under a fixed base)."""
+    sim = Simulation(control_dt=0.02, substeps=10)
+    try:
+        robot = Puma560(sim, 0.0)
+        robot.reset_joints([0.0, 0.0, -np.pi / 2, 0.0, 0.0, 0.0])  # tool along world +x
+        tcp, _, rot = robot.tcp_pose()
+        np.testing.assert_allclose(rot[:, 2], [1, 0, 0], atol=1e-6)
+        wall = sim.add_box((0.02, 0.3, 0.3), (tcp[0] - 0.002 + 0.02, tcp[1], tcp[2]),
+                           contact_stiffness=2e3, contact_damping=50.0)
+        for _ in range(50):
+            sim.step()
+        _, _, wrench = robot.read()
+        points = sim.client.getContactPoints(bodyA=robot.body, bodyB=wall)
+        force = np.zeros(3)
+        for cp in points:
+            force += cp[9] * np.array(cp[7]) + cp[10] * np.array(cp[11]) + cp[12] * np.array(
+                cp[13])
+        assert len(points) >= 1 and np.linalg.norm(force) > 1.0
+        _, _, rot = robot.tcp_pose()
+        g_s = rot.T @ np.array([0.0, 0.0, -9.81])
+        contact_s = wrench[:3] - robot.distal_mass * g_s
+        np.testing.assert_allclose(contact_s, rot.T @ force, atol=1e-3 * np.linalg.norm(force))
+        tcp_after, _, _ = robot.tcp_pose()
+        assert tcp_after[0] < tcp[0] + 0.01  # not pushed through the wall
+    finally:
+        sim.close()
+
+
+NAIVE_URDF = """<?xml version="1.0"?><robot name="naive">
+<link name="base"><inertial><mass value="1"/>
+<inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>
+<link name="tip"><inertial><mass value="0.2"/>
+<inertia ixx="0.001" iyy="0.001" izz="0.001" ixy="0" ixz="0" iyz="0"/></inertial>
+<collision><origin xyz="0 0 -0.5"/><geometry><box size="0.05 0.05 0.05"/></geometry></collision>
+</link>
+<joint name="ft" type="fixed"><parent link="base"/><child link="tip"/></joint></robot>"""
+
+
+def test_the_pitfall_exists_for_a_link_fixed_to_a_fixed_base():
+    """Why the set-up matters (PyBullet 3.2.7): a sensor link whose joints cannot move along
+    the contact normal (here: fixed straight to a fixed base) overlaps a static box, yet gets
+    no contact force and its F/T joint reads only its weight. If this starts failing, PyBullet
+    changed and the notes in ``sfm_envs/robots/puma.py`` should be revisited."""
+    sim = Simulation(control_dt=0.01, substeps=1)
+    try:
+        c = sim.client
+        body = sim.load_urdf_text(NAIVE_URDF, basePosition=(0, 0, 1), useFixedBase=True)
+        c.enableJointForceTorqueSensor(body, 0, True)
+        table = sim.add_box((0.2, 0.2, 0.05), (0.0, 0.0, 0.5 - 0.025 - 0.05 + 0.002))
+        for _ in range(50):
+            sim.step()
+        points = c.getContactPoints(bodyA=body, bodyB=table)
+        assert len(points) > 0  # the shapes overlap ...
+        assert sum(cp[9] for cp in points) == 0.0  # ... but no force is applied
+        assert c.getJointState(body, 0)[2][2] == pytest.approx(0.2 * 9.81, rel=1e-6)
+    finally:
+        sim.close()
