@@ -100,10 +100,11 @@ _HERMITE = {  # probabilists' Hermite polynomials in x with variance v: coeffici
 
 
 def _raw_moments(x: np.ndarray) -> dict[tuple[int, ...], float]:
-    """All sample moments ``mean(x^α)`` with ``|α| <= 4``, from one ``DᵀD`` pass."""
+    """All sample moments ``mean(x^α)`` with ``|α| <= 4`` of ``x (n, d)``, from one ``DᵀD``
+    product of the monomials of degree <= 2 (measured faster than smaller separate blocks)."""
     n, d = x.shape
     exps = monomial_exponents(d, 2)
-    xt = np.ascontiguousarray(x.T)
+    xt = np.ascontiguousarray(x.T)  # free when x is a transposed (d, n) array, as from factorize
     rows = np.empty((len(exps), n))
     for k, e in enumerate(exps):
         idx = [j for j in range(d) for _ in range(e[j])]

@@ -101,6 +101,7 @@ def factorize(
     channel_scale: np.ndarray | None = None,
     method: Literal["auto", "gram", "svd"] = "auto",
     warn_gap: float = WEAK_GAP,
+    check_finite: bool = True,
 ) -> Factorization:
     """Rank-``r`` factorization ``Z ≈ M̂ Ŝ`` (plus the mean when ``center``).
 
@@ -114,12 +115,14 @@ def factorize(
     method: ``"gram"`` (eigen-decomposition of ``ZᵀZ``; fast for ``n ≫ p``), ``"svd"`` (of ``Z``
         itself; more accurate when the spectrum spans more than ~1e6), or ``"auto"``.
     warn_gap: emit :class:`WeakRankGapWarning` when ``σ_r / σ_(r+1)`` is below this.
+    check_finite: check ``Z`` for NaN/inf (one pass); callers that validated it already may skip.
 
     Raises
     ------
     RankDeficiencyError: ``rank`` exceeds ``min(n, p)`` or ``σ_r`` is at round-off level.
     """
-    Z = as_matrix("Z", Z, min_rows=2)
+    if check_finite or not (isinstance(Z, np.ndarray) and Z.dtype == np.float64 and Z.ndim == 2):
+        Z = as_matrix("Z", Z, min_rows=2)
     n, p = Z.shape
     if channel_scale is None:
         scale = np.ones(p)

@@ -154,7 +154,7 @@ class ShapeFromMotionCalibrator:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 fac = factorize(Z, d, center=self.bias, channel_scale=self.channel_scale,
-                                warn_gap=0.0)
+                                warn_gap=0.0, check_finite=False)
         except RankDeficiencyError as exc:
             raise InsufficientExcitationError(
                 f"the readings do not span {d} load directions ({exc}). The load stayed in a "
