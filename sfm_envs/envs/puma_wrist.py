@@ -155,6 +155,7 @@ class PumaWristEnv(gym.Env):
         self.robot.reset_joints(HOME_Q)
         self._initial_state = self.sim.save_state()
         self._scale = np.array([self.max_linear_speed] * 3 + [self.max_angular_speed] * 3)
+        self._twist_control = control == "twist"
         self.gravity_world = np.array([0.0, 0.0, -self.sim.gravity])
 
         p = self.sensor.n_gauges
@@ -211,7 +212,7 @@ class PumaWristEnv(gym.Env):
             raise RuntimeError("call reset() before step().")
         if self.sim.client is None:
             raise RuntimeError("the environment is closed; create a new one.")
-        a = np.array(action, dtype=np.float64)
+        a = np.array(action, dtype=np.float64)  # a copy: clipped in place below
         if a.shape != (6,):
             a = a.reshape(-1) if a.size == 6 else a
             if a.shape != (6,):
@@ -227,13 +228,13 @@ class PumaWristEnv(gym.Env):
             )
         np.minimum(np.maximum(a, -1.0, out=a), 1.0, out=a)
         robot = self.robot
-        if self.control == "twist":
+        if self._twist_control:
             # [v; omega] in the tool frame -> world: rotate both halves in one product
             twist_world = (self._rot @ (a * self._scale).reshape(2, 3).T).T.ravel()
             qd = robot.twist_to_joint_velocities(twist_world, self.dls_damping)
+            robot.command_joint_velocities(qd, clip=False)  # already within the limits
         else:
-            qd = a * self.max_joint_speed
-        robot.command_joint_velocities(qd)
+            robot.command_joint_velocities(a * self.max_joint_speed)
         self.sim.step()
         self._steps += 1
         obs = self._observe()

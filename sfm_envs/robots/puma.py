@@ -107,6 +107,7 @@ class Puma560:
         self.lower = np.array([lo for lo, _ in spec.JOINT_LIMITS])
         self.upper = np.array([hi for _, hi in spec.JOINT_LIMITS])
         self.velocity_limits = np.array(spec.VELOCITY_LIMITS, dtype=float)
+        self._inv_velocity_limits = 1.0 / self.velocity_limits
         self.effort_limits = list(spec.EFFORT_LIMITS)
         # the joint frame of the sensor reaction: the child's inertial frame orientation
         info = c.getDynamicsInfo(self.body, self.tool_link)
@@ -147,9 +148,10 @@ class Puma560:
         docstring). All three are fresh arrays.
         """
         states = self._get_joint_states(self.body, self._read_ids)
-        q = np.array([s[0] for s in states[:6]])
-        qd = np.array([s[1] for s in states[:6]])
-        wrench = self._reaction_to_sensor @ np.asarray(states[6][2], dtype=float)
+        pos, vel, reaction, _ = zip(*states, strict=True)
+        q = np.array(pos[:6])
+        qd = np.array(vel[:6])
+        wrench = self._reaction_to_sensor @ np.array(reaction[6])
         self._q, self._qd = q, qd
         return q, qd, wrench
 
@@ -168,9 +170,9 @@ class Puma560:
         ``fresh`` as in :meth:`sensor_pose`.
         """
         ls = self._get_link_state(self.body, self.tool_link, computeForwardKinematics=fresh)
-        quat = np.array(ls[5])
         rot = np.array(self._matrix_from_quaternion(ls[5])).reshape(3, 3)
-        return np.array(ls[4]) + rot @ TCP_OFFSET, quat, rot
+        # TCP_OFFSET lies on the tool's z axis
+        return rot[:, 2] * TCP_OFFSET[2] + ls[4], np.array(ls[5]), rot
 
     def jacobian(self, q: np.ndarray | None = None) -> np.ndarray:
         """Geometric Jacobian (6, 6) of the TCP, world frame: rows ``[v; omega]`` per ``qdot``.
@@ -183,9 +185,13 @@ class Puma560:
         return np.array(lin + ang)
 
     # -- actuation -------------------------------------------------------------------------
-    def command_joint_velocities(self, qd: np.ndarray) -> None:
-        """Velocity motors (rad/s), clipped to the joint speed limits, torques to the limits."""
-        qd = np.minimum(np.maximum(qd, -self.velocity_limits), self.velocity_limits)
+    def command_joint_velocities(self, qd: np.ndarray, clip: bool = True) -> None:
+        """Velocity motors (rad/s), clipped to the joint speed limits, torques to the limits.
+
+        ``clip=False`` trusts the caller (e.g. :meth:`twist_to_joint_velocities` output).
+        """
+        if clip:
+            qd = np.minimum(np.maximum(qd, -self.velocity_limits), self.velocity_limits)
         self.last_command = qd
         self._motor(self.body, self.joint_ids, pybullet.VELOCITY_CONTROL,
                     targetVelocities=qd.tolist(), forces=self.effort_limits)
@@ -205,7 +211,7 @@ class Puma560:
         if info != 0:  # pragma: no cover - only if damping == 0 at a singularity
             x = np.linalg.lstsq(jjt, twist_world, rcond=None)[0]
         qd = jac.T @ x
-        ratio = float((np.abs(qd) / self.velocity_limits).max())
+        ratio = float(np.abs(qd * self._inv_velocity_limits).max())
         if ratio > 1.0:
             qd = qd / ratio
         return qd
