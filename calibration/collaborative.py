@@ -28,7 +28,6 @@ With too little information for the measured null space, :class:`UnidentifiableE
 from __future__ import annotations
 
 import time
-import warnings
 from typing import Literal
 
 import numpy as np
@@ -38,18 +37,19 @@ from calibration.constraints import Ellipsoid, _make_positive_definite
 from calibration.exceptions import (
     CalibrationError,
     DegenerateKnownLoadsError,
-    InsufficientExcitationError,
     RankDeficiencyError,
     UnidentifiableError,
 )
-from calibration.factorization import Factorization, factorize
 from calibration.model import Calibration, default_axes, default_units
 from calibration.orientation import procrustes_align
 from calibration.shape_from_motion import ShapeFromMotionCalibrator
+from calibration.subspace import LoadSubspace
 
 __all__ = ["CollaborativeCalibrator"]
 
 D = 3  # force dimension
+#: Singular-value gap below which a sensor's readings do not span three force directions.
+MIN_GAP = 5.0
 #: The relative orientation counts as constant when ``f_a ≈ -R f_b`` holds to this RMS fraction.
 RELATIVE_ROTATION_TOL = 0.05
 
@@ -66,32 +66,12 @@ def _quad_lin(x: np.ndarray, bias: bool) -> np.ndarray:
     return np.column_stack(cols)
 
 
-class _Side:
-    """One sensor's factorization and the map between its counts and whitened coordinates."""
+class _Side(LoadSubspace):
+    """One sensor of the pair: its load subspace, plus the noise of its quadric."""
 
     def __init__(self, name: str, Z: np.ndarray, bias: bool) -> None:
+        super().__init__(Z, D, bias=bias, min_gap=MIN_GAP, who=f"sensor {name}: ")
         self.name = name
-        self.bias = bias
-        self.n_gauges = Z.shape[1]
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                self.fac: Factorization = factorize(Z, D, center=bias, warn_gap=0.0)
-        except RankDeficiencyError as exc:
-            raise InsufficientExcitationError(
-                f"sensor {name}: the readings do not span 3 force directions ({exc}); press in "
-                "more directions."
-            ) from exc
-        sigma = self.fac.singular_values[:D]
-        n = Z.shape[0]
-        self.to_x = np.sqrt(n) / sigma
-        self.x = self.fac.motion * np.sqrt(n / sigma)
-        self.mean = self.fac.mean if bias else np.zeros(self.n_gauges)
-        self.noise_var_x = (self.fac.diagnostics["noise_std"] * self.to_x) ** 2
-
-    def coords(self, Z: np.ndarray) -> np.ndarray:
-        """Whitened coordinates ``x (k, d)`` of readings ``Z (k, p)``."""
-        return ((Z - self.mean) @ self.fac.basis) * self.to_x
 
     def residual_variance(self, part: np.ndarray) -> np.ndarray:
         """Variance ``(n,)`` of ``q(x_i)`` from the gauge noise, to first order:
@@ -105,18 +85,7 @@ class _Side:
 
     def reconstruction(self) -> np.ndarray:
         """The readings projected on the load subspace, ``(n, p)``."""
-        return self.mean + self.x @ self.gauges_from_coords()
-
-    def gauges_from_coords(self) -> np.ndarray:
-        """``P (d, p)`` with ``z = z̄ + x P`` on the load subspace."""
-        return (self.fac.basis / self.to_x).T
-
-    def calibration(self, L: np.ndarray, center: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``C (d, p)``, ``z0 (p,)`` for ``f = L (x - c)``."""
-        C = L @ (self.fac.basis * self.to_x).T
-        z0 = self.mean + self.fac.basis @ (center / self.to_x) if self.bias else np.zeros(
-            self.n_gauges)
-        return C, z0
+        return self.readings(self.x)
 
 
 class CollaborativeCalibrator:
@@ -209,11 +178,8 @@ class CollaborativeCalibrator:
         A = np.hstack([_quad_lin(a.x, self.bias), -_quad_lin(b.x, self.bias)]
                       + ([np.ones((n, 1))] if self.bias else []))
         sv, basis = _null_basis(A)
-        noise_rel = max(
-            s.fac.diagnostics["noise_std"] / np.sqrt(np.mean(s.fac.singular_values[:D] ** 2)
-                                                     / n) for s in (a, b)
-        )
-        tol = self.null_tol if self.null_tol is not None else max(1e-8, 30.0 * noise_rel)
+        noise_rel = max(a.relative_noise, b.relative_noise)
+        tol = self.null_tol if self.null_tol is not None else max(1e-8, 50.0 * noise_rel)
         null_dim = max(1, int(np.sum(sv < tol)))
         self.diagnostics_ = {
             "null_space_dim": null_dim,
@@ -293,8 +259,9 @@ class CollaborativeCalibrator:
                 raise CalibrationError(
                     f"anchor has {cal.n_gauges} gauges but sensor a has {a.n_gauges}."
                 )
-            G = cal.matrix_ @ a.gauges_from_coords().T  # f = G x + g
-            g = cal.matrix_ @ (a.mean - cal.bias_)
+            origin = a.readings(np.zeros((1, D)))[0]
+            G = cal.matrix_ @ (a.readings(np.eye(D)) - origin).T  # f = G x + g on a's subspace
+            g = cal.matrix_ @ (origin - cal.bias_)
             Q, bvec = G.T @ G, G.T @ g  # ‖f‖² = xᵀQx + 2 bᵀx + gᵀg
             for k, (i, j) in enumerate(_pairs(D)):
                 rows.append(self._unit_row(n_unknowns, 0, k))

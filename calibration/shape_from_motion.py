@@ -18,7 +18,6 @@ with different moment arms ``r_k`` and recovers the full shape from the squashed
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from typing import Literal
 
@@ -32,9 +31,9 @@ from calibration.exceptions import (
     InsufficientExcitationError,
     RankDeficiencyError,
 )
-from calibration.factorization import factorize
 from calibration.model import Calibration, default_axes, default_units
 from calibration.orientation import Alignment, procrustes_align
+from calibration.subspace import LoadSubspace
 
 __all__ = ["ShapeFromMotionCalibrator", "cross_matrix"]
 
@@ -150,34 +149,15 @@ class ShapeFromMotionCalibrator:
                 f"coefficients{' and the bias' if self.bias else ''} from {p} gauges; "
                 "record more samples (hundreds to thousands while waving the load)."
             )
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                fac = factorize(Z, d, center=self.bias, channel_scale=self.channel_scale,
-                                warn_gap=0.0, check_finite=False)
-        except RankDeficiencyError as exc:
-            raise InsufficientExcitationError(
-                f"the readings do not span {d} load directions ({exc}). The load stayed in a "
-                "plane or a line; wave it through all orientations."
-            ) from exc
+        space = LoadSubspace(Z, d, bias=self.bias, channel_scale=self.channel_scale,
+                             min_gap=self.min_gap)
+        fac, x, to_x = space.fac, space.x, space.to_x
         sv = fac.singular_values
-        if fac.gap < self.min_gap:
-            raise InsufficientExcitationError(
-                f"singular value {d} ({sv[d - 1]:.4g}) is not separated from the noise "
-                f"({sv[d] if sv.size > d else 0:.4g}; gap {fac.gap:.3g} < min_gap={self.min_gap})"
-                f": the loads are confined to {'a line' if d == 2 else 'a plane'} or the load is "
-                "too small for the noise. Wave the proof mass through all orientations."
-            )
-        sigma = sv[:d]
-        to_x = np.sqrt(n) / sigma  # x = (Z - z̄) V diag(√n/σ) = √n U_d
-        x = (fac.motion.T * np.sqrt(n / sigma)[:, None]).T  # motion = U √σ → x = √n U
-        x_noise_var = (fac.diagnostics["noise_std"] * to_x) ** 2 if p > d else np.zeros(d)
         ellipsoid = fit_quadric(
-            x, centered=self.bias, noise_var=x_noise_var if self.noise_correction else None
+            x, centered=self.bias, noise_var=space.noise_var_x if self.noise_correction else None
         )
         linear = ellipsoid
         refine = self.refine
-        relative_noise = fac.diagnostics["noise_std"] / np.sqrt(np.sum(sigma**2) / n)
         if refine == "auto":
             refine = "orthogonal" if n <= AUTO_ML_MAX_SAMPLES else "none"
         if refine == "radial":
@@ -187,14 +167,7 @@ class ShapeFromMotionCalibrator:
             refined = refine_orthogonal(x * y_scale, ellipsoid.transformed(y_scale),
                                         centered=self.bias, max_iter=self.max_iter)
             ellipsoid = refined.transformed(to_x)
-        L = ellipsoid.L
-        V = fac.basis
-        scale = fac.channel_scale
-        C = (L @ (V * to_x).T) / scale
-        if self.bias:
-            z0 = fac.mean * scale + scale * (V @ (ellipsoid.center / to_x))
-        else:
-            z0 = np.zeros(p)
+        C, z0 = space.calibration(ellipsoid.L, ellipsoid.center)
         # Diagnostics on at most DIAGNOSTIC_SAMPLES evenly spaced samples (they only report).
         stride = max(1, n // DIAGNOSTIC_SAMPLES)
         u = ellipsoid.directions(x[::stride])
@@ -205,8 +178,8 @@ class ShapeFromMotionCalibrator:
             "n_samples": n,
             "singular_values": sv,
             "gap": fac.gap,
-            "noise_std_counts": fac.diagnostics["noise_std"],
-            "relative_noise": float(relative_noise),
+            "noise_std_counts": space.noise_std,
+            "relative_noise": space.relative_noise,
             "constraint_condition": linear.diagnostics["constraint_condition"],
             "clipped_eigenvalues": ellipsoid.diagnostics.get("clipped_eigenvalues", []),
             "refinement": refine,
