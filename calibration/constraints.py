@@ -246,9 +246,14 @@ def refine_radial(
     centered: bool,
     max_iter: int = 50,
     tol: float = 1e-12,
+    magnitudes: np.ndarray | None = None,
 ) -> Ellipsoid:
-    """Levenberg-Marquardt on the magnitude errors ``‖L(x_i - c)‖ - 1`` (``x (n, d)``)."""
+    """Levenberg-Marquardt on the magnitude errors ``‖L(x_i - c)‖ - s_i`` (``x (n, d)``).
+
+    ``magnitudes``: the known relative load magnitudes ``s (n,)`` (default: all 1).
+    """
     n, d = x.shape
+    s_known = np.ones(n) if magnitudes is None else np.asarray(magnitudes, dtype=float)
     pairs = _sym_index(d)
 
     def unpack(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -263,7 +268,7 @@ def refine_radial(
         w = x - c
         qw = w @ Q
         rad = np.sqrt(np.clip(np.einsum("ij,ij->i", qw, w), 1e-300, None))
-        return rad - 1.0, w, qw / rad[:, None]
+        return rad - s_known, w, qw / rad[:, None]
 
     theta = np.r_[[start.Q[a, b] for a, b in pairs], start.center if centered else []]
     r, w, qwr = residual(theta)
@@ -274,7 +279,7 @@ def refine_radial(
     it = 0
     for _ in range(max_iter):
         it += 1
-        rad = r + 1.0
+        rad = r + s_known
         J = np.empty((n, theta.size))
         for k, (a, b) in enumerate(pairs):
             J[:, k] = w[:, a] * w[:, b] * ((1.0 if a != b else 0.5) / rad)
@@ -316,8 +321,12 @@ def _scaled_condition(H: np.ndarray) -> float:
 
 
 def _nearest_on_ellipsoid(y: np.ndarray, B: np.ndarray, c: np.ndarray,
+                          scales: np.ndarray | None = None,
                           newton_steps: int = 8) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest point ``c + B u_i`` (``‖u_i‖ = 1``) of the ellipsoid to each ``y_i (n, d)``.
+    """Nearest point ``c + s_i B u_i`` (``‖u_i‖ = 1``) of the ellipsoid to each ``y_i (n, d)``.
+
+    ``scales``: per-sample ellipsoid sizes ``s (n,)`` (known relative load magnitudes; default
+    1): the problem is solved for ``(y_i - c) / s_i`` on the unit ellipsoid and scaled back.
 
     In the principal frame ``B = E diag(b) Eᵀ`` the nearest point is ``p_j = b_j² w_j/(b_j² + t)``
     with ``w = Eᵀ(y - c)`` and ``t`` the root of ``Σ_j (b_j w_j / (b_j² + t))² = 1``, found by
@@ -326,6 +335,8 @@ def _nearest_on_ellipsoid(y: np.ndarray, B: np.ndarray, c: np.ndarray,
     """
     b, E = np.linalg.eigh(B)
     w = (y - c) @ E
+    if scales is not None:
+        w = w / scales[:, None]
     b2 = b * b
     t = np.zeros(w.shape[0])
     lower = -b2.min() * (1.0 - 1e-12)
@@ -338,7 +349,7 @@ def _nearest_on_ellipsoid(y: np.ndarray, B: np.ndarray, c: np.ndarray,
     u_principal = bw / (b2 + t[:, None])
     u_principal /= np.linalg.norm(u_principal, axis=1, keepdims=True)
     u = u_principal @ E.T
-    e = y - c - u @ B.T
+    e = y - c - (u @ B.T if scales is None else (u @ B.T) * scales[:, None])
     return u, e
 
 
@@ -349,8 +360,12 @@ def refine_orthogonal(
     centered: bool,
     max_iter: int = 50,
     tol: float = 1e-12,
+    magnitudes: np.ndarray | None = None,
 ) -> Ellipsoid:
     """Maximum likelihood: minimise the squared orthogonal distances of ``y (n, d)``.
+
+    ``magnitudes``: known relative load magnitudes ``s (n,)``; sample ``i`` then lies on the
+    ellipsoid scaled by ``s_i`` about its centre (default: all 1).
 
     The ellipsoid is ``{c + B u : ‖u‖ = 1}`` with ``B = Q^-½`` symmetric positive definite; the
     nearest unit direction ``u_i`` of each sample is eliminated (a Schur complement), leaving a
@@ -362,7 +377,8 @@ def refine_orthogonal(
     B = (E / np.sqrt(w)) @ E.T
     c = start.center.copy()
 
-    u, e = _nearest_on_ellipsoid(y, B, c)
+    scales = None if magnitudes is None else np.asarray(magnitudes, dtype=float)
+    u, e = _nearest_on_ellipsoid(y, B, c, scales)
     cost = float(np.einsum("ij,ij->", e, e))
     start_cost = cost
     floor = (1e-14) ** 2 * float(np.einsum("ij,ij->", y, y))  # round-off level of the data
@@ -375,8 +391,9 @@ def refine_orthogonal(
         normal /= np.linalg.norm(normal, axis=1, keepdims=True)
         s = np.einsum("ij,ij->i", normal, e)
         J = np.empty((n, len(pairs) + (d if centered else 0)))
+        su = u if scales is None else u * scales[:, None]  # ∂(s B u)/∂B acts on s u
         for k, (a, b) in enumerate(pairs):
-            J[:, k] = normal[:, a] * u[:, b] + (normal[:, b] * u[:, a] if a != b else 0.0)
+            J[:, k] = normal[:, a] * su[:, b] + (normal[:, b] * su[:, a] if a != b else 0.0)
         if centered:
             J[:, len(pairs):] = normal
         H = J.T @ J
@@ -391,7 +408,7 @@ def refine_orthogonal(
                     B_new[b, a] += step[k]
             c_new = c + step[len(pairs):] if centered else c
             if np.linalg.eigvalsh(B_new)[0] > 0:
-                u_new, e_new = _nearest_on_ellipsoid(y, B_new, c_new)
+                u_new, e_new = _nearest_on_ellipsoid(y, B_new, c_new, scales)
                 new_cost = float(np.einsum("ij,ij->", e_new, e_new))
                 if np.isfinite(new_cost) and new_cost <= cost:
                     improved = True

@@ -130,7 +130,8 @@ class ShapeFromMotionCalibrator:
                 f"refine={self.refine!r}; use 'auto', 'orthogonal', 'radial' or 'none'."
             )
 
-    def _fit_unit_frame(self, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+    def _fit_unit_frame(self, Z: np.ndarray, magnitudes: np.ndarray | None = None
+                        ) -> tuple[np.ndarray, np.ndarray, dict]:
         """Arbitrary-frame, unit-magnitude calibration ``C (d, p)``, ``z0 (p,)`` of one trial."""
         self._check_params()
         d = self.force_dim
@@ -149,6 +150,19 @@ class ShapeFromMotionCalibrator:
                 f"coefficients{' and the bias' if self.bias else ''} from {p} gauges; "
                 "record more samples (hundreds to thousands while waving the load)."
             )
+        if magnitudes is not None:
+            magnitudes = np.asarray(magnitudes, dtype=float).reshape(-1)
+            if magnitudes.shape != (n,) or not np.all(np.isfinite(magnitudes)) or np.any(
+                    magnitudes <= 0):
+                raise CalibrationError(
+                    f"magnitudes must be {n} positive finite numbers, one relative load "
+                    f"magnitude per sample; got shape {magnitudes.shape}."
+                )
+            if self.refine == "none":
+                raise CalibrationError(
+                    "magnitudes enter through the refinement; use refine='orthogonal', "
+                    "'radial' or 'auto' with magnitudes."
+                )
         space = LoadSubspace(Z, d, bias=self.bias, channel_scale=self.channel_scale,
                              min_gap=self.min_gap)
         fac, x, to_x = space.fac, space.x, space.to_x
@@ -159,19 +173,24 @@ class ShapeFromMotionCalibrator:
         linear = ellipsoid
         refine = self.refine
         if refine == "auto":
-            refine = "orthogonal" if n <= AUTO_ML_MAX_SAMPLES else "none"
+            small = n <= AUTO_ML_MAX_SAMPLES or magnitudes is not None
+            refine = "orthogonal" if small else "none"
         if refine == "radial":
-            ellipsoid = refine_radial(x, ellipsoid, centered=self.bias, max_iter=self.max_iter)
+            ellipsoid = refine_radial(x, ellipsoid, centered=self.bias, max_iter=self.max_iter,
+                                      magnitudes=magnitudes)
         elif refine == "orthogonal":
             y_scale = 1.0 / to_x  # y = (Z - z̄) V: isotropic gauge noise
             refined = refine_orthogonal(x * y_scale, ellipsoid.transformed(y_scale),
-                                        centered=self.bias, max_iter=self.max_iter)
+                                        centered=self.bias, max_iter=self.max_iter,
+                                        magnitudes=magnitudes)
             ellipsoid = refined.transformed(to_x)
         C, z0 = space.calibration(ellipsoid.L, ellipsoid.center)
         # Diagnostics on at most DIAGNOSTIC_SAMPLES evenly spaced samples (they only report).
         stride = max(1, n // DIAGNOSTIC_SAMPLES)
         u = ellipsoid.directions(x[::stride])
         mags = np.linalg.norm(u, axis=1)
+        if magnitudes is not None:
+            mags = mags / magnitudes[::stride]
         directions = u / mags[:, None]
         coverage = float(np.linalg.eigvalsh(np.cov(directions.T))[0])
         diag = {
@@ -216,14 +235,20 @@ class ShapeFromMotionCalibrator:
         Z: np.ndarray,
         known_loads: tuple[np.ndarray, np.ndarray] | None = None,
         prior: np.ndarray | None = None,
+        magnitudes: np.ndarray | None = None,
     ) -> ShapeFromMotionCalibrator:
         """Fit from readings ``Z (n, p)`` taken under a load of constant magnitude.
+
+        ``magnitudes (n,)``: when the magnitude is not constant but known up to one factor
+        (e.g. ``‖g - a_i‖ / g`` from the robot's acceleration while waving a proof mass), the
+        relative magnitude of every sample; the unit is then the load at ``s = 1``. It enters
+        the (default) refinement, which must not be ``"none"``.
 
         ``known_loads = (Z_known (k, p), F_known (k, d))`` orients and scales the result into
         the sensor frame (three non-coplanar loads, or two plus ``prior``, a nominal calibration
         matrix ``(d, p)`` of the same sensor that only decides the handedness).
         """
-        C, z0, diag = self._fit_unit_frame(Z)
+        C, z0, diag = self._fit_unit_frame(Z, magnitudes)
         self.diagnostics_ = diag
         self.calibration_ = self._calibration(C, z0, "arbitrary", "unit")
         self.alignment_: Alignment | None = None
@@ -292,6 +317,7 @@ class ShapeFromMotionCalibrator:
         moment_arms: Sequence[np.ndarray],
         known_loads: Sequence[tuple[np.ndarray, np.ndarray]],
         prior: np.ndarray | None = None,
+        magnitudes: Sequence[np.ndarray] | None = None,
     ) -> ShapeFromMotionCalibrator:
         """6-DOF force/torque (or planar fx, fy, tz) from trials with different moment arms.
 
@@ -300,6 +326,7 @@ class ShapeFromMotionCalibrator:
         trial ``(Z_known_k (j, p), F_known_k (j, d))``, forces acting at that trial's arm. The
         arms must not lie on one line (two different arms in the planar case).
         ``prior``: an optional nominal ``(6, p)`` (planar ``(3, p)``) matrix for the handedness.
+        ``magnitudes``: optional per-trial relative load magnitudes ``(n_k,)`` (see :meth:`fit`).
         """
         self._check_params()
         d = self.force_dim
@@ -329,9 +356,12 @@ class ShapeFromMotionCalibrator:
                 "whose differences are not parallel."
             )
         shapes, biases, weights, trial_diags = [], [], [], []
+        if magnitudes is not None and len(magnitudes) != K:
+            raise CalibrationError(f"{len(magnitudes)} magnitude arrays for {K} trials.")
         for k, (Z, (Zk, Fk)) in enumerate(zip(trials, known_loads, strict=True)):
             try:
-                C, z0, diag = self._fit_unit_frame(Z)
+                C, z0, diag = self._fit_unit_frame(
+                    Z, None if magnitudes is None else magnitudes[k])
             except CalibrationError as exc:
                 raise type(exc)(f"trial {k}: {exc}") from exc
             cal = self._calibration(C, z0, "arbitrary", "unit")
