@@ -17,6 +17,11 @@ _ENVS = {
         5000,
         {"task": "calibrate", "sensor_seed": 0, "control": "twist"},
     ),
+    "sfm_envs/Wander-v0": (
+        "sfm_envs.envs.wander:WanderEnv",
+        6000,  # 5 simulated minutes at 20 Hz
+        {"n_rays": 16, "arena_seed": None},
+    ),
 }
 
 ENV_IDS: tuple[str, ...] = tuple(_ENVS)

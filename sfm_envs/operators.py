@@ -285,7 +285,7 @@ class DampingOperator(ScriptedOperator):
         return self.K_d @ (w - self.w_ref), "twist"
 
 
-def make_operator(env: gym.Env, task: str | None = None, **kwargs: Any) -> ScriptedOperator:
+def make_operator(env: gym.Env, task: str | None = None, **kwargs: Any) -> Any:
     """The scripted operator for ``task`` (default: the environment's own task).
 
     ``kwargs`` go to the operator class (``seed``, ``delay_steps``, gains, ...).
@@ -296,6 +296,11 @@ def make_operator(env: gym.Env, task: str | None = None, **kwargs: Any) -> Scrip
         return CalibrateOperator(env, **kwargs)
     if task in ("guarded_move", "accommodate"):
         return DampingOperator(env, task, **kwargs)
+    if task == "wander":  # Wander-v0's teacher: sfm_envs.wander_operators.WanderTeacher
+        from sfm_envs.wander_operators import make_wander_operator
+
+        return make_wander_operator(env, **kwargs)
     raise ValueError(
-        f"task={task!r}: no scripted operator; use 'calibrate', 'guarded_move' or 'accommodate'."
+        f"task={task!r}: no scripted operator; use 'calibrate', 'guarded_move', 'accommodate' "
+        "or 'wander'."
     )
