@@ -24,7 +24,11 @@ Action (``Box(-1, 1, (6,), float32)``, clipped)
 
 Observation (``Dict``, float32, every entry clipped to its finite bounds)
     ``gauges (p,)``: raw strain-gauge counts, within the ADC range ``±adc_limit`` (32767 counts by
-    default; an impact saturates the ADC instead of producing an unbounded reading).
+    default; an impact saturates the ADC instead of producing an unbounded reading). Measured:
+    driving the plate into the table at full speed reaches about 245 N axial (the motors' effort
+    limits), 2.5 times the sensor's 100 N full scale; the default sensor (``sensor_seed=0``) then
+    reads up to ~29 000 counts on one gauge, close to the ADC limit; harder loads saturate
+    (``info["saturated"]``).
     ``joint_pos (6,)`` rad (joint limits ± 0.1), ``joint_vel (6,)`` rad/s (± twice the speed
     limits), ``tool_pose (7,)``: TCP position (m, world, within ±2.5) and the tool-frame
     quaternion ``(x, y, z, w)``.
