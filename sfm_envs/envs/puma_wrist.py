@@ -59,8 +59,10 @@ __all__ = [
 
 TASKS = ("calibrate", "guarded_move", "accommodate")
 CONTROLS = ("twist", "joint_velocity")
-# Forearm horizontal along +x, wrist bent so the tool points straight down (rad).
-HOME_Q = np.array([0.0, 0.5, -np.pi / 2 - 0.5, 0.0, -np.pi / 2, 0.0])
+# Forearm horizontal along +x, wrist bent so the tool points straight down (rad). The upper arm
+# is raised 1 rad so that the elbow is 1 rad from its stretched-arm singularity: the smallest
+# singular value of the TCP Jacobian is 0.17 here (0.09 with the upper arm at 0.5 rad).
+HOME_Q = np.array([0.0, 1.0, -np.pi / 2 - 1.0, 0.0, -np.pi / 2, 0.0])
 FORCE_TARGET = 10.0  # N
 FORCE_LIMIT = 30.0  # N
 FORCE_TOLERANCE = 1.5  # N
@@ -93,6 +95,11 @@ class PumaWristEnv(gym.Env):
         ``None``, ``"human"`` (PyBullet GUI) or ``"rgb_array"`` (TinyRenderer, headless).
     sensor_kwargs:
         Extra ``StrainGaugeSensor`` settings, e.g. ``{"noise_std": 0, "quantize": False}``.
+    max_linear_speed, max_angular_speed, max_joint_speed:
+        Full-scale action: TCP speed (m/s), TCP angular speed (rad/s), joint speed (rad/s).
+    dls_damping:
+        Damping of the resolved-rate damped least squares (mixed units, m and rad); 0.02 loses
+        1.4 % of the commanded speed along the weakest direction at the home pose.
     control_dt, substeps:
         Seconds per step (default 0.02 s, 50 Hz) and physics substeps per step (default 10,
         i.e. a 500 Hz physics rate).
@@ -114,7 +121,7 @@ class PumaWristEnv(gym.Env):
         max_linear_speed: float = 0.25,
         max_angular_speed: float = 1.5,
         max_joint_speed: float = 1.5,
-        dls_damping: float = 0.05,
+        dls_damping: float = 0.02,
     ) -> None:
         super().__init__()
         if task not in TASKS:

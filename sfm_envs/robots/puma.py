@@ -114,8 +114,9 @@ class Puma560:
         self._inertial_pos = np.asarray(info[3], dtype=float)
         r_i = quat_to_matrix(info[4])
         self._reaction_to_sensor = -np.block([[r_i, np.zeros((3, 3))], [np.zeros((3, 3)), r_i]])
-        # calculateJacobian takes the point in the link's inertial (centre-of-mass) frame
-        self._tcp_in_com = tuple(float(v) for v in r_i.T @ (TCP_OFFSET - self._inertial_pos))
+        # calculateJacobian's localPosition (PyBullet 3.2.7, measured): relative to the URDF link
+        # origin but along the link's inertial (principal) axes, like the joint frame above
+        self._tcp_local = tuple(float(v) for v in r_i.T @ TCP_OFFSET)
         for j in self.joint_ids:
             c.changeDynamics(self.body, j, linearDamping=0.0, angularDamping=0.0,
                              jointDamping=0.0)
@@ -180,7 +181,7 @@ class Puma560:
         ``q`` defaults to the angles of the last :meth:`read`.
         """
         q = self._q if q is None else np.asarray(q, dtype=float)
-        lin, ang = self._jacobian(self.body, self.tool_link, self._tcp_in_com, q.tolist(),
+        lin, ang = self._jacobian(self.body, self.tool_link, self._tcp_local, q.tolist(),
                                   self._zeros6, self._zeros6)
         return np.array(lin + ang)
 
@@ -197,7 +198,7 @@ class Puma560:
                     targetVelocities=qd.tolist(), forces=self.effort_limits)
 
     def twist_to_joint_velocities(
-        self, twist_world: np.ndarray, damping: float = 0.05, q: np.ndarray | None = None
+        self, twist_world: np.ndarray, damping: float = 0.02, q: np.ndarray | None = None
     ) -> np.ndarray:
         """Damped least squares: ``qd = J^T (J J^T + damping^2 I)^-1 twist`` (rad/s).
 

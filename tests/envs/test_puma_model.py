@@ -218,3 +218,65 @@ def test_urdf_loads_without_bullet_inertia_warnings(capfd):
         c.disconnect()
     out = capfd.readouterr()
     assert "Bad inertia" not in out.out + out.err
+
+
+def _tcp(robot, q):
+    robot.reset_joints(q)
+    pos, _, rot = robot.tcp_pose()
+    return pos, rot
+
+
+def test_tcp_jacobian_matches_finite_differences(puma):
+    """The TCP Jacobian: PyBullet's ``localPosition`` convention (link origin, inertial axes) is
+    easy to get wrong, and an off-axis payload rotates those axes (the fixture has one).
+
+    Central differences with a 1e-3 rad step (PyBullet's link poses carry float32-level noise,
+    so a tiny step would measure round-off)."""
+    _, robot = puma
+    rng = np.random.default_rng(5)
+    eps = 1e-3
+    for _ in range(5):
+        q = random_q(rng) * 0.8
+        robot.reset_joints(q)
+        jac = robot.jacobian(q)
+        _, r0 = _tcp(robot, q)
+        for j in range(6):
+            dq = np.zeros(6)
+            dq[j] = eps
+            p_plus, r_plus = _tcp(robot, q + dq)
+            p_minus, r_minus = _tcp(robot, q - dq)
+            np.testing.assert_allclose(jac[:3, j], (p_plus - p_minus) / (2 * eps), atol=2e-4)
+            skew = (r_plus - r_minus) @ r0.T / (2 * eps)  # dR R^T = [omega]x
+            omega = np.array([skew[2, 1], skew[0, 2], skew[1, 0]])
+            np.testing.assert_allclose(jac[3:, j], omega, atol=2e-4)
+
+
+def test_twist_control_moves_the_tcp_as_commanded():
+    import gymnasium as gym
+
+    import sfm_envs  # noqa: F401
+
+    env = gym.make("sfm_envs/PumaWrist-v0", task="calibrate")
+    try:
+        obs, _ = env.reset(seed=0)
+        u = env.unwrapped
+        for axis in range(6):
+            obs, _ = env.reset(seed=0)
+            p0, r0 = obs["tool_pose"][:3].astype(float), quat_to_matrix(obs["tool_pose"][3:])
+            a = np.zeros(6, dtype=np.float32)
+            a[axis] = 0.2
+            n = 25
+            for _ in range(n):
+                obs, *_ = env.step(a)
+            p1, r1 = obs["tool_pose"][:3].astype(float), quat_to_matrix(obs["tool_pose"][3:])
+            t = n * u.sim.control_dt
+            if axis < 3:  # tool-frame linear velocity, fixed orientation
+                expected = r0[:, axis] * 0.2 * u.max_linear_speed * t
+                np.testing.assert_allclose(p1 - p0, expected, atol=0.03 * np.abs(expected).max())
+                assert np.degrees(np.arccos((np.trace(r0.T @ r1) - 1) / 2)) < 0.5
+            else:  # rotation about the TCP, which stays put
+                angle = np.arccos(np.clip((np.trace(r0.T @ r1) - 1) / 2, -1, 1))
+                assert angle == pytest.approx(0.2 * u.max_angular_speed * t, rel=0.03)
+                assert np.linalg.norm(p1 - p0) < 1e-3
+    finally:
+        env.close()
