@@ -180,11 +180,11 @@ class CalibrateOperator(ScriptedOperator):
 
     Measured with the defaults (one 90 s sweep, 1 kg proof mass, seed 0, noise on): every
     direction of the sphere lies within 16.1 degrees of a visited gravity direction (mean 5.5);
-    the inertial force, ``|f_true - m g_s|``, is at most 0.054 N (0.50 % of the 10.8 N weight,
-    rms 0.015 N) with the mass on the tool axis at 0.1 m, 0.086 N (0.80 %, rms 0.039 N) at a
-    6 cm side arm and 0.107 N (1.0 %, rms 0.045 N) at a 7 cm side arm: it is mostly the
+    the inertial force, ``|f_true - m g_s|``, is at most 0.042 N (0.39 % of the 10.8 N weight,
+    rms 0.014 N) with the mass on the tool axis at 0.1 m, 0.089 N (0.83 %, rms 0.039 N) at a
+    6 cm side arm and 0.107 N (0.99 %, rms 0.045 N) at a 7 cm side arm: it is mostly the
     centripetal ``omega^2 r`` of the spin, so lower ``spin_speed`` (and a longer
-    ``sweep_time``) for longer arms. Inertial torque at most 0.005-0.006 N·m.
+    ``sweep_time``) for longer arms. Inertial torque at most 0.004-0.007 N·m.
     ``tests/envs/test_operators.py`` checks coverage < 20 degrees and force < 1 %.
     """
 
