@@ -106,6 +106,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=3000, help="env steps per run")
     parser.add_argument("--repeats", type=int, default=5, help="interleaved runs; best kept")
+    parser.add_argument("--cpu", type=int, default=None,
+                        help="pin to this CPU (default: the lowest one allowed)")
     parser.add_argument("--substeps", type=int, default=None,
                         help="override the environment's physics substeps per step")
     args = parser.parse_args()
@@ -114,7 +116,7 @@ def main() -> None:
     pinned = "no"
     if hasattr(os, "sched_setaffinity"):
         try:
-            cpu = min(os.sched_getaffinity(0))
+            cpu = min(os.sched_getaffinity(0)) if args.cpu is None else args.cpu
             os.sched_setaffinity(0, {cpu})
             pinned = f"cpu {cpu}"
         except OSError:
