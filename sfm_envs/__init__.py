@@ -22,6 +22,11 @@ _ENVS = {
         6000,  # 5 simulated minutes at 20 Hz
         {"n_rays": 16, "arena_seed": None},
     ),
+    "sfm_envs/FingerPress-v0": (
+        "sfm_envs.envs.finger_press:FingerPressEnv",
+        6000,  # 60 s at 100 Hz: 40 presses of the scripted operator
+        {"coupling": "dome", "sensor_seeds": [1, 2], "friction": 0.5},
+    ),
 }
 
 ENV_IDS: tuple[str, ...] = tuple(_ENVS)

@@ -300,7 +300,11 @@ def make_operator(env: gym.Env, task: str | None = None, **kwargs: Any) -> Any:
         from sfm_envs.wander_operators import make_wander_operator
 
         return make_wander_operator(env, **kwargs)
+    if task == "press" or (task is None and type(base).__name__ == "FingerPressEnv"):
+        from sfm_envs.finger_operators import make_press_operator  # FingerPress-v0
+
+        return make_press_operator(env, **kwargs)
     raise ValueError(
-        f"task={task!r}: no scripted operator; use 'calibrate', 'guarded_move', 'accommodate' "
-        "or 'wander'."
+        f"task={task!r}: no scripted operator; use 'calibrate', 'guarded_move', 'accommodate', "
+        "'wander' or 'press'."
     )
