@@ -5,22 +5,24 @@
 
 Layout (world frame, m; z up, floor at z = 0)
 -------------------------------------------
-The arena is a ``width x depth`` rectangle (each drawn from ``[5, 7]`` m) centred on the origin,
+The arena is a ``width x depth`` rectangle (each drawn from ``[6, 8]`` m) centred on the origin,
 closed by outer walls 0.1 m thick. Its interior is split into 3 x 3 blocks; each block holds one
-*feature*, turned by a multiple of 90 degrees and kept ``BLOCK_MARGIN`` (0.25 m) inside the block,
-so that the strips between blocks form a connected network of passages at least 0.5 m wide.
+*feature*, turned by a multiple of 90 degrees and kept ``BLOCK_MARGIN`` (0.35 m) inside the block,
+so that the strips between blocks form a connected network of passages at least 0.7 m wide.
 
-Features (``Arena.features`` lists ``(kind, x, y)`` with the feature's centre):
+Features (``Arena.features`` lists ``(kind, x, y, turn)``: the feature's centre, m, and its
+rotation, rad; dead ends and wedges open towards ``turn + pi``; ``Arena.wall_kinds`` gives the
+feature kind of each wall, ``"outer"`` for the outer walls):
 
 ``dead_end``
-    a U of three walls, interior 0.42-0.60 m wide (the robot is 0.356 m across) and 0.6-1.1 m
+    a U of three walls, interior 0.5-0.8 m wide (the robot is 0.356 m across) and 0.7-1.2 m
     deep, opening towards the arena's interior (as the wedge): a reactive avoider that only
     turns drives in, sees walls equally on both sides and pushes into the end;
 ``wedge``
-    two walls meeting at 30-60 degrees (a concave V): the robot jams where the V narrows to its
-    diameter;
+    two walls 1.0-1.4 m long meeting at 40-70 degrees (a concave V): the robot jams where the
+    V narrows to its diameter;
 ``corridor``
-    two parallel walls 1.2-1.6 m long (shorter in a small arena) with a 0.45-0.65 m gap;
+    two parallel walls 1.2-1.6 m long (shorter in a small arena) with a 0.5-0.7 m gap;
 ``corner``
     an L of two walls 0.8-1.4 m long (a concave right-angle corner);
 ``boxes``
@@ -63,7 +65,7 @@ __all__ = ["Arena", "BoxSpec", "generate_arena", "FEATURE_KINDS", "WALL_HEIGHT",
 WALL_HEIGHT = 0.3  # m
 WALL_THICKNESS = 0.05  # m, interior walls
 OUTER_THICKNESS = 0.1  # m
-BLOCK_MARGIN = 0.25  # m
+BLOCK_MARGIN = 0.35  # m
 FINE = 0.025  # m, grid of robot-centre positions
 START_CLEARANCE = 0.35  # m
 MOVABLE_HEIGHT = 0.2  # m
@@ -97,7 +99,8 @@ class Arena:
     depth: float
     walls: list[BoxSpec]
     movables: list[BoxSpec]
-    features: list[tuple[str, float, float]]
+    features: list[tuple[str, float, float, float]]
+    wall_kinds: list[str]
     cell: float
     reachable: np.ndarray  # bool (ny_fine, nx_fine)
     clearance: np.ndarray  # (ny_fine, nx_fine), m from the centre to the nearest static obstacle
@@ -138,6 +141,12 @@ class Arena:
         for m in self.movables:
             pts = pts[np.hypot(pts[:, 0] - m.x, pts[:, 1] - m.y) > 0.45]
         return pts
+
+    def nearest_wall(self, x: float, y: float) -> tuple[str, float]:
+        """Feature kind of the static wall nearest to ``(x, y)`` and its distance, m."""
+        d = [float(_distance_to_boxes(np.array([x]), np.array([y]), [w])[0]) for w in self.walls]
+        k = int(np.argmin(d))
+        return self.wall_kinds[k], d[k]
 
     def build(self, sim: Simulation) -> tuple[list[int], list[int]]:
         """Create the floor, the static walls and the movables in ``sim``.
@@ -201,21 +210,21 @@ def _feature(kind: str, ext: float, rng: np.random.Generator) -> list[tuple]:
     """Local walls ``(cx, cy, yaw, hx, hy)`` of a feature fitting in a square of side ``ext``."""
     t = WALL_THICKNESS
     if kind == "dead_end":
-        w = rng.uniform(0.42, 0.60)
-        d = rng.uniform(0.6, min(1.1, ext - 0.1))
+        w = rng.uniform(0.5, 0.8)
+        d = rng.uniform(0.7, max(0.7, min(1.2, ext - 0.1)))
         side = w / 2 + t / 2
         return [_wall(-d / 2, side, d / 2, side), _wall(-d / 2, -side, d / 2, -side),
                 _wall(d / 2, -side, d / 2, side)]
     if kind == "wedge":
-        alpha = math.radians(rng.uniform(30.0, 60.0))
-        length = rng.uniform(0.8, min(1.3, ext - 0.1))
+        alpha = math.radians(rng.uniform(40.0, 70.0))
+        length = rng.uniform(1.0, max(1.0, min(1.4, ext - 0.1)))
         # apex at +x, opening towards -x
         ax = length * math.cos(alpha / 2) / 2
         dy = length * math.sin(alpha / 2)
         return [_wall(ax, 0.0, -ax, dy), _wall(ax, 0.0, -ax, -dy)]
     if kind == "corridor":
         length = rng.uniform(min(1.2, ext), min(1.6, ext))
-        gap = rng.uniform(0.45, 0.65)
+        gap = rng.uniform(0.5, 0.7)
         side = gap / 2 + t / 2
         return [_wall(-length / 2, side, length / 2, side),
                 _wall(-length / 2, -side, length / 2, -side)]
@@ -263,7 +272,7 @@ def generate_arena(seed: int, cell: float = 0.25) -> Arena:
     if not (np.isfinite(cell) and 0.05 <= cell <= 1.0):
         raise ValueError(f"cell={cell!r} m must be within [0.05, 1.0].")
     rng = np.random.default_rng([int(seed), 0x5A4D])
-    width, depth = (float(v) for v in rng.uniform(5.0, 7.0, size=2))
+    width, depth = (float(v) for v in rng.uniform(6.0, 8.0, size=2))
     hz = WALL_HEIGHT / 2
     to = OUTER_THICKNESS / 2
     walls = [
@@ -276,7 +285,8 @@ def generate_arena(seed: int, cell: float = 0.25) -> Arena:
     rng.shuffle(kinds)
     bw, bd = width / 3, depth / 3
     ext = min(bw, bd) - 2 * BLOCK_MARGIN
-    features: list[tuple[str, float, float]] = []
+    features: list[tuple[str, float, float, float]] = []
+    wall_kinds = ["outer"] * 4
     movable_blocks: list[tuple[float, float]] = []
     for k, kind in enumerate(kinds):
         cx = -width / 2 + (k % 3 + 0.5) * bw
@@ -302,7 +312,8 @@ def generate_arena(seed: int, cell: float = 0.25) -> Arena:
             walls += [BoxSpec(cx + x, cy + y, yaw, hx, hy, hz) for x, y, yaw, hx, hy in turned]
         if kind == "movables":
             movable_blocks.append((cx, cy))
-        features.append((kind, cx, cy))
+        features.append((kind, cx, cy, turn))
+        wall_kinds += [kind] * (len(walls) - len(wall_kinds))
 
     # robot-centre clearance on the fine grid, largest connected region
     nxf, nyf = int(math.ceil(width / FINE)), int(math.ceil(depth / FINE))
@@ -338,4 +349,5 @@ def generate_arena(seed: int, cell: float = 0.25) -> Arena:
         movables.append(BoxSpec(float(x), float(y), float(rng.uniform(0, math.pi)), float(hx),
                                 float(hy), MOVABLE_HEIGHT / 2, float(rng.uniform(0.2, 0.8))))
     return Arena(seed=int(seed), width=width, depth=depth, walls=walls, movables=movables,
-                 features=features, cell=float(cell), reachable=reachable, clearance=clearance)
+                 features=features, wall_kinds=wall_kinds, cell=float(cell), reachable=reachable,
+                 clearance=clearance)

@@ -24,6 +24,9 @@ Definitions (times in s, distances in m)
     The longest stuck stretch, escaped or not.
 ``stuck_fraction``
     Fraction of the episode spent stuck.
+``jam_xy``, ``jam_durations``
+    Where each jam started (the onset position, m) and how long it lasted (s; censored at the
+    episode's end for an unescaped one).
 """
 
 from __future__ import annotations
@@ -56,11 +59,15 @@ class EpisodeMetrics:
     n_unescaped: int
     longest_stuck: float  # s
     escape_times: np.ndarray = field(repr=False)  # (n_escaped,) s
+    jam_xy: np.ndarray = field(repr=False)  # (n_jams, 2) m, where each jam started
+    jam_durations: np.ndarray = field(repr=False)  # (n_jams,) s, unescaped ones censored
 
     def as_dict(self) -> dict[str, Any]:
         """A JSON-friendly dict (``escape_times`` as a list)."""
         d = asdict(self)
-        d["escape_times"] = [float(t) for t in self.escape_times]
+        for key in ("escape_times", "jam_durations"):
+            d[key] = [float(t) for t in d[key]]
+        d["jam_xy"] = np.asarray(self.jam_xy).tolist()
         return d
 
 
@@ -110,6 +117,8 @@ def episode_metrics(
     w = int(round(stuck_time / dt))
     window_onset = _stuck_windows(xy, w, stuck_radius)
     escapes: list[float] = []
+    jam_xy: list[np.ndarray] = []
+    jam_durations: list[float] = []
     stuck_steps = 0
     longest = 0.0
     n_jams = n_unescaped = 0
@@ -123,6 +132,8 @@ def episode_metrics(
                 j += 1
             n_jams += 1
             length = (j - onset) * dt
+            jam_xy.append(anchor)
+            jam_durations.append(length)
             stuck_steps += j - onset
             longest = max(longest, length)
             if j < n:
@@ -144,6 +155,8 @@ def episode_metrics(
         n_unescaped=n_unescaped,
         longest_stuck=longest,
         escape_times=np.asarray(escapes),
+        jam_xy=np.asarray(jam_xy).reshape(-1, 2),
+        jam_durations=np.asarray(jam_durations),
     )
 
 

@@ -1,5 +1,6 @@
 """Robots built on :class:`sfm_envs.sim.Simulation`."""
 
 from sfm_envs.robots.puma import Puma560
+from sfm_envs.robots.wander_robot import WanderRobot
 
-__all__ = ["Puma560"]
+__all__ = ["Puma560", "WanderRobot"]

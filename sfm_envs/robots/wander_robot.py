@@ -126,6 +126,11 @@ class WanderRobot:
             forces=[MOTOR_TORQUE, MOTOR_TORQUE],
         )
 
+    @property
+    def last_command(self) -> np.ndarray:
+        """The wheel speed targets ``(left, right)`` last sent to the motors, rad/s (a copy)."""
+        return self._last_command.copy()
+
     # -- state -----------------------------------------------------------------------------
     def place(self, x: float, y: float, yaw: float) -> None:
         """Put the robot at rest at pose ``(x, y, yaw)`` (m, m, rad), wheels still."""
