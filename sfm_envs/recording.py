@@ -292,8 +292,12 @@ def _minari_path(data_path: str | os.PathLike | None) -> Iterator[None]:
     if data_path is None:
         yield
         return
+    root = Path(data_path).expanduser().resolve()
+    if root.exists() and not root.is_dir():
+        raise ValueError(f"data path {root} is a file; it must be a directory (the datasets "
+                         "root, created if missing).")
     old = os.environ.get("MINARI_DATASETS_PATH")
-    os.environ["MINARI_DATASETS_PATH"] = str(Path(data_path).expanduser().resolve())
+    os.environ["MINARI_DATASETS_PATH"] = str(root)
     try:
         yield
     finally:
@@ -795,12 +799,20 @@ def calibration_trials(
     data_path: str | os.PathLike | None = None,
     episodes: Sequence[int] | None = None,
     gauge_key: str = "gauges",
+    wrench_key: str | None = None,
 ) -> list[CalibrationTrial]:
-    """The raw gauge matrices ``Z`` per trial (episode) of a PumaWrist-style dataset.
+    """The raw gauge matrices ``Z`` per trial (episode) of a dataset with raw gauges.
 
-    Payload settings come from the env spec kwargs where given there, else from the resolved
-    settings stored at recording (``sfm_recording.env_attrs``; e.g. the task's default payload).
+    ``gauge_key`` names the observation (``"gauges"`` for PumaWrist-v0, ``"gauges_a"`` /
+    ``"gauges_b"`` for FingerPress-v0) and ``wrench_key`` the true-wrench info (default: the
+    same suffix, ``"wrench"``, ``"wrench_a"``...). Payload settings come from the env spec
+    kwargs where given there, else from the resolved settings stored at recording
+    (``sfm_recording.env_attrs``; e.g. the task's default payload); ``None`` where the
+    environment has none.
     """
+    if wrench_key is None:
+        wrench_key = "wrench" + (gauge_key[len("gauges"):] if gauge_key.startswith("gauges")
+                                 else "")
     with _minari_path(data_path):
         ds = load_dataset(dataset)
         space = ds.observation_space
@@ -821,7 +833,7 @@ def calibration_trials(
         for k in (range(len(ds)) if episodes is None else episodes):
             ep, meta = _episode(ds, int(k))
             infos = ep.infos or {}
-            wrench = infos.get("wrench")
+            wrench = infos.get(wrench_key)
             t = infos.get("time")
             out.append(CalibrationTrial(
                 dataset_id=ds.id, episode=int(k), seed=_py(meta.get("seed")),
@@ -1074,6 +1086,7 @@ def replay(
     state_restore: bool = True,
     realtime: bool | None = None,
     warm_up: bool = True,
+    progress: bool = False,
 ) -> ReplayReport:
     """Replay episodes (default all) by their actions, and optionally from the stored states.
 
@@ -1096,6 +1109,8 @@ def replay(
         Wander-v0 with a fixed ``arena_seed``: ``restoreState`` does not restore the sleeping
         state of the movable boxes). ``False`` replays each requested episode in a fresh
         history.
+    progress:
+        Show a progress bar (stderr), one tick per replayed episode.
     """
     from sfm_envs.teleop.base import RealtimePacer, control_period
 
@@ -1131,6 +1146,7 @@ def replay(
             client = _client(env)
             client_s = _client(env_s) if env_s is not None else None
             order = range(max(wanted) + 1) if warm_up else sorted(set(wanted))
+            bar = _progress(len(order), progress, f"replay {ds.id}")
             for k in order:
                 shown = k in wanted
                 ep, meta = _episode(ds, k)
@@ -1144,6 +1160,10 @@ def replay(
                     results[k] = res
                 else:
                     warmed += 1
+                if bar is not None:
+                    bar.update(1)
+            if bar is not None:
+                bar.close()
         finally:
             env.close()
             if env_s is not None:
@@ -1305,10 +1325,14 @@ def replay_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--data-path", default=None)
     p.add_argument("--no-state-restore", action="store_true",
                    help="skip the state-restore replay")
+    p.add_argument("--no-warm-up", action="store_true",
+                   help="do not replay the episodes before the first requested one")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     try:
         report = replay(a.dataset_id, episodes=a.episode, render=a.render, video=a.video,
-                        data_path=a.data_path, state_restore=not a.no_state_restore)
+                        data_path=a.data_path, state_restore=not a.no_state_restore,
+                        warm_up=not a.no_warm_up, progress=not a.no_progress)
     except (DatasetError, ValueError, RuntimeError) as exc:
         print(f"sfm-replay: error: {exc}", file=sys.stderr)
         return 2

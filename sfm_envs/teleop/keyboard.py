@@ -6,10 +6,14 @@ The mapping is pure: :class:`KeyMapper` turns a ``{key code: state}`` dictionary
 :class:`KeyboardDevice` reads the GUI.
 
 Model: held keys give a *command* ``u`` (one entry per command axis, each ``-1, 0`` or ``+1``);
-the action is ``clip(M @ (gain * u), -1, 1)`` with a mixing matrix ``M`` (identity except for the
-differential drive, where ``u = (forward, turn)`` and ``M`` gives the two wheels). ``gain`` is a
-fraction of the full-scale action, changed with ``+``/``-`` (by a factor 1.25, within
-``[0.05, 1]``). Space held: all zero. Enter: end the episode (kept, marked truncated).
+the action is ``clip(M @ c, -1, 1)`` with a mixing matrix ``M`` (identity except for the
+differential drive, where ``u = (forward, turn)`` and ``M`` gives the two wheels). On a *rate*
+axis (speeds, forces) ``c = gain * u`` while the key is held and 0 when released; on a *target*
+axis (an absolute set-point such as a wrist angle) the key moves the set-point,
+``c <- clip(c + TARGET_RATE * gain * u, -1, 1)`` per step, and it stays when released (reset to
+0 at each episode). ``gain`` is a fraction of the full-scale action, changed with ``+``/``-``
+(by a factor 1.25, within ``[0.05, 1]``). Space held: all zero (rate axes; targets hold).
+Enter: end the episode (kept, marked truncated).
 
 Key maps (:func:`keymap_for`)
     ``PumaWrist-v0`` (twist control): the TCP twist in the tool frame, ``w/s`` +-x, ``a/d`` +-y,
@@ -17,6 +21,9 @@ Key maps (:func:`keymap_for`)
     table), ``i/k`` +-roll (about x), ``j/l`` +-pitch (about y), ``u/o`` +-yaw (about z).
     ``Wander-v0``: arrow keys (or ``w/s/a/d``), forward/back and turn left/right; both wheels get
     ``forward -+ turn``.
+    ``FingerPress-v0``: ``w/s`` press / pull (rate: force while held), ``a/d`` and ``r/f`` move
+    the press direction's azimuth and elevation, ``i/k`` ``j/l`` finger a's wrist yaw/pitch,
+    ``u/o`` ``y/h`` finger b's (targets).
     Any other Box action space (e.g. joint-velocity control, or an environment added later):
     axis ``k`` is ``+`` on the k-th key of ``1234567890`` and ``-`` on the k-th key of
     ``qwertyuiop`` (at most 10 axes).
@@ -34,7 +41,8 @@ import numpy as np
 
 __all__ = [
     "KEY_IS_DOWN", "KEY_WAS_TRIGGERED", "KEY_WAS_RELEASED", "KeyBinding", "KeyMap", "KeyMapper",
-    "KeyboardDevice", "keymap_for", "twist_keymap", "drive_keymap", "generic_keymap",
+    "KeyboardDevice", "keymap_for", "twist_keymap", "drive_keymap", "finger_keymap",
+    "generic_keymap", "TARGET_RATE",
 ]
 
 # PyBullet's key states and special key codes (values of pybullet.KEY_* / B3G_*; kept here so
@@ -52,6 +60,7 @@ PLUS_KEYS = (ord("+"), ord("="))
 MINUS_KEYS = (ord("-"),)
 GAIN_STEP = 1.25
 GAIN_MIN, GAIN_MAX = 0.05, 1.0
+TARGET_RATE = 0.04  # target axes: fraction of full scale per step at gain 1
 _SPECIAL_NAMES = {B3G_LEFT_ARROW: "Left", B3G_RIGHT_ARROW: "Right", B3G_UP_ARROW: "Up",
                   B3G_DOWN_ARROW: "Down", B3G_RETURN: "Enter", SPACE: "Space"}
 
@@ -75,8 +84,9 @@ class KeyBinding:
 class KeyMap:
     """Key bindings of one environment.
 
-    ``mix (action_dim, n_commands)`` maps the command ``u`` to the action; ``gain`` is the
-    initial fraction of full scale.
+    ``mix (action_dim, n_commands)`` maps the command to the action; ``gain`` is the
+    initial fraction of full scale; ``targets`` lists the command axes that are set-points
+    (module docstring), the others are rates.
     """
 
     name: str
@@ -84,6 +94,7 @@ class KeyMap:
     mix: np.ndarray
     gain: float = 0.5
     notes: tuple[str, ...] = field(default_factory=tuple)
+    targets: tuple[int, ...] = ()
 
     @property
     def n_commands(self) -> int:
@@ -135,6 +146,23 @@ def drive_keymap() -> KeyMap:
     return KeyMap("Wander-v0, wheel speeds (left, right)", bindings, mix, gain=0.6)
 
 
+def finger_keymap() -> KeyMap:
+    """FingerPress-v0: ``[f, az, el, yaw_a, pitch_a, yaw_b, pitch_b]``; f a rate, the rest
+    set-points."""
+    pairs = [("w", "s", "press force (push / pull)"), ("a", "d", "press azimuth"),
+             ("r", "f", "press elevation"), ("i", "k", "finger a wrist yaw"),
+             ("j", "l", "finger a wrist pitch"), ("u", "o", "finger b wrist yaw"),
+             ("y", "h", "finger b wrist pitch")]
+    bindings = []
+    for axis, (pos, neg, what) in enumerate(pairs):
+        bindings.append(KeyBinding((ord(pos),), axis, +1.0, f"{what} +"))
+        bindings.append(KeyBinding((ord(neg),), axis, -1.0, f"{what} -"))
+    return KeyMap("FingerPress-v0, force and press direction", tuple(bindings), np.eye(7),
+                  gain=0.5, targets=(1, 2, 3, 4, 5, 6),
+                  notes=("force acts while its key is held; the angles stay where you leave "
+                         "them",))
+
+
 def generic_keymap(action_dim: int, name: str = "generic") -> KeyMap:
     """One key pair per action entry: ``1..0`` for +, ``q..p`` for - (at most 10 entries)."""
     if not 1 <= action_dim <= 10:
@@ -159,6 +187,8 @@ def keymap_for(env: gym.Env) -> KeyMap:
         return twist_keymap()
     if "Wander" in spec_id and dim == 2:
         return drive_keymap()
+    if "FingerPress" in spec_id and dim == 7:
+        return finger_keymap()
     return generic_keymap(dim, name=spec_id)
 
 
@@ -185,11 +215,13 @@ class KeyMapper:
         self.high = np.ones(dim) if high is None else np.asarray(high, dtype=float)
         self.gain = float(keymap.gain)
         self.end_episode = False
-        #: the command ``u`` of the last update (n_commands,)
+        self._targets = np.zeros(keymap.n_commands, dtype=bool)
+        self._targets[list(keymap.targets)] = True
+        #: the command ``c`` of the last update (n_commands,)
         self.command = np.zeros(keymap.n_commands)
 
     def reset(self) -> None:
-        """A new episode: clear the end-of-episode request (the speed gain is kept)."""
+        """A new episode: clear the end request and the set-points (the gain is kept)."""
         self.end_episode = False
         self.command = np.zeros(self.keymap.n_commands)
 
@@ -212,10 +244,13 @@ class KeyMapper:
             if any(down(k) for k in b.keys):
                 u[b.axis] += b.sign
         u = np.clip(u, -1.0, 1.0)  # two keys of one axis held: one unit (or cancel)
+        rate = self.gain * u
         if down(SPACE):
-            u[:] = 0.0
-        self.command = u
-        action = np.clip(self.keymap.mix @ (self.gain * u), self.low, self.high)
+            rate[:] = 0.0
+        c = np.where(self._targets,
+                     np.clip(self.command + TARGET_RATE * self.gain * u, -1.0, 1.0), rate)
+        self.command = c
+        action = np.clip(self.keymap.mix @ c, self.low, self.high)
         return action.astype(np.float32)
 
 
