@@ -540,18 +540,13 @@ def record(
         env = make_env(env_id, task, env_kwargs, max_episode_steps,
                        render_mode="human" if device == "keyboard" else None)
         ctx = _RecordingContext()
-        collector = None
-        dev: Any = None
-        summary = RecordSummary(dataset_id, None, 0, 0, 0.0, 0.0,
-                                root=Path(get_dataset_path()))
-        interrupted: BaseException | None = None
-        t0 = time.perf_counter()
         dt = control_period(env)
+        # set-up errors (a device that cannot start) are raised as they are
         try:
             env_task = getattr(env.unwrapped, "task", None) if task is None else task
             if isinstance(device, str):
                 kw = {"deterministic": not stochastic} if device == "scripted" else {}
-                dev = make_device(device, env, task=env_task, seed=seed, **kw)
+                dev: Any = make_device(device, env, task=env_task, seed=seed, **kw)
                 device_name = device
             else:
                 dev = device(env)
@@ -562,86 +557,99 @@ def record(
                 _SpecOverride(env, _clean_spec(env)), record_infos=True,
                 step_data_callback=_make_step_callback(ctx),
             )
-            pacer = RealtimePacer(dt) if realtime else None
-            bar = _progress(episodes, progress, f"{env_id} -> {dataset_id}")
-            with _SigintAtStepBoundary() as sigint:
-                for ep in range(int(episodes)):
-                    obs, _ = collector.reset(seed=int(seed) + ep, options=copy.deepcopy(options))
-                    _call(dev, "reset")
-                    if pacer is not None:
-                        pacer.reset()
-                    n = 0
-                    while True:
-                        sigint.check()
-                        action = dev.action(obs)
-                        ctx.label = str(getattr(dev, "label", "") or "")
-                        obs, _, terminated, truncated, _ = collector.step(action)
-                        n += 1
-                        if bar is not None and n % 50 == 0:
-                            bar.set_postfix(steps=summary.steps + n, refresh=False)
-                            bar.refresh()
-                        if pacer is not None:
-                            pacer.wait()
-                        if terminated or truncated or bool(getattr(dev, "end_episode", False)):
-                            break
-                    summary.episodes += 1
-                    summary.steps += n
-                    summary.episode_steps.append(n)
-                    if bar is not None:
-                        bar.set_postfix(steps=summary.steps, refresh=False)
-                        bar.update(1)
-            if bar is not None:
-                bar.close()
-        except (KeyboardInterrupt, Exception) as exc:
-            interrupted = exc
-            if collector is not None:
-                buf = collector._buffer  # the partial episode (Minari keeps it in memory)
-                summary.discarded_steps = len(buf) if buf is not None else 0
-                collector._buffer = None
-            with contextlib.suppress(Exception):
-                bar.close()  # type: ignore[union-attr]
-            summary.interrupted = ("Ctrl-C" if isinstance(exc, KeyboardInterrupt)
-                                   else f"{type(exc).__name__}: {exc}")
+        except BaseException:
+            env.close()
+            raise
+        summary = RecordSummary(dataset_id, None, 0, 0, 0.0, 0.0,
+                                root=Path(get_dataset_path()))
+        interrupted: BaseException | None = None
+        pacer = RealtimePacer(dt) if realtime else None
+        bar = _progress(episodes, progress, f"{env_id} -> {dataset_id}")
+        t0 = time.perf_counter()
         try:
-            summary.seconds = time.perf_counter() - t0
-            summary.simulated_seconds = summary.steps * dt
-            if collector is not None and summary.episodes > 0:
-                if target.exists():  # overwrite was given (checked above)
-                    shutil.rmtree(target)
-                meta = {
-                    "env_id": env_id, "task": getattr(env.unwrapped, "task", task),
-                    "device": device_name, "seed": int(seed), "options": options,
-                    "stochastic": bool(stochastic), "env_attrs": _env_attrs(env),
-                    "label_key": LABEL_KEY, "state_key": STATE_KEY,
-                    "state_layout": "per movable body: pos(3) quat(4) linvel(3) angvel(3) "
-                                    "q(n) qd(n)",
-                }
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", UserWarning)  # eval_env/code_permalink
-                    dataset = collector.create_dataset(
-                        dataset_id=dataset_id,
-                        algorithm_name=f"{device_name}:{meta['task']}",
-                        author=author,
-                        author_email="n/a",
-                        code_permalink="sfm_envs/recording.py",
-                        description=description or (
-                            f"{summary.episodes} {device_name} demonstration(s) of {env_id} "
-                            f"task {meta['task']!r}, seeds {seed}..{seed + summary.episodes - 1}"
-                        ),
-                    )
-                dataset.storage.update_metadata({METADATA_KEY: json.dumps(meta)})
-                summary.path = target
+            # a first Ctrl-C stops at the next step boundary, and is held off while saving
+            with _SigintAtStepBoundary() as sigint:
+                try:
+                    for ep in range(int(episodes)):
+                        obs, _ = collector.reset(seed=int(seed) + ep,
+                                                 options=copy.deepcopy(options))
+                        _call(dev, "reset")
+                        if pacer is not None:
+                            pacer.reset()
+                        n = 0
+                        while True:
+                            sigint.check()
+                            action = dev.action(obs)
+                            ctx.label = str(getattr(dev, "label", "") or "")
+                            obs, _, terminated, truncated, _ = collector.step(action)
+                            n += 1
+                            if bar is not None and n % 50 == 0:
+                                bar.set_postfix(steps=summary.steps + n, refresh=False)
+                                bar.refresh()
+                            if pacer is not None:
+                                pacer.wait()
+                            if terminated or truncated or bool(getattr(dev, "end_episode",
+                                                                       False)):
+                                break
+                        summary.episodes += 1
+                        summary.steps += n
+                        summary.episode_steps.append(n)
+                        if bar is not None:
+                            bar.set_postfix(steps=summary.steps, refresh=False)
+                            bar.update(1)
+                except (KeyboardInterrupt, Exception) as exc:
+                    interrupted = exc
+                    buf = collector._buffer  # the partial episode (Minari keeps it in memory)
+                    summary.discarded_steps = len(buf) if buf is not None else 0
+                    collector._buffer = None  # drop it: only completed episodes are saved
+                    summary.interrupted = ("Ctrl-C" if isinstance(exc, KeyboardInterrupt)
+                                           else f"{type(exc).__name__}: {exc}")
+                finally:
+                    if bar is not None:
+                        bar.close()
+                summary.seconds = time.perf_counter() - t0
+                summary.simulated_seconds = summary.steps * dt
+                if summary.episodes > 0:
+                    _save(collector, env, target, dataset_id, summary, device_name, task, seed,
+                          options, stochastic, author, description, env_id)
         finally:
-            if collector is not None:
-                with contextlib.suppress(Exception):
-                    collector.close()
-            else:
-                env.close()
+            with contextlib.suppress(Exception):
+                collector.close()  # also closes the environment
             _call(dev, "close")
         print(summary.describe(), file=out, flush=True)
         if interrupted is not None:
             raise RecordingInterrupted(summary) from interrupted
         return summary
+
+
+def _save(collector: Any, env: gym.Env, target: Path, dataset_id: str, summary: RecordSummary,
+          device_name: str, task: str | None, seed: int, options: dict[str, Any] | None,
+          stochastic: bool, author: str, description: str | None, env_id: str) -> None:
+    """Write the completed episodes as the dataset ``dataset_id`` (replacing ``target``)."""
+    if target.exists():  # overwrite was given (checked before recording)
+        shutil.rmtree(target)
+    meta = {
+        "env_id": env_id, "task": getattr(env.unwrapped, "task", task),
+        "device": device_name, "seed": int(seed), "options": options,
+        "stochastic": bool(stochastic), "env_attrs": _env_attrs(env),
+        "label_key": LABEL_KEY, "state_key": STATE_KEY,
+        "state_layout": "per movable body: pos(3) quat(4) linvel(3) angvel(3) q(n) qd(n)",
+    }
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # eval_env is the recording env
+        dataset = collector.create_dataset(
+            dataset_id=dataset_id,
+            algorithm_name=f"{device_name}:{meta['task']}",
+            author=author,
+            author_email="n/a",
+            code_permalink="sfm_envs/recording.py",
+            description=description or (
+                f"{summary.episodes} {device_name} demonstration(s) of {env_id} "
+                f"task {meta['task']!r}, seeds {seed}..{seed + summary.episodes - 1}"
+            ),
+        )
+    dataset.storage.update_metadata({METADATA_KEY: json.dumps(meta)})
+    summary.path = target
 
 
 def _check_options(options: dict[str, Any]) -> None:
@@ -1300,7 +1308,11 @@ def record_main(argv: Sequence[str] | None = None) -> int:
         cause = exc.__cause__
         if isinstance(cause, KeyboardInterrupt):
             return 130
-        print(f"sfm-record: recording failed: {type(cause).__name__}: {cause}", file=sys.stderr)
+        import traceback
+
+        traceback.print_exception(cause, file=sys.stderr)
+        print(f"sfm-record: recording failed: {type(cause).__name__}: {cause} (completed "
+              "episodes were kept, see above)", file=sys.stderr)
         return 1
     except (DatasetError, ValueError, TypeError, ImportError, RuntimeError) as exc:
         print(f"sfm-record: error: {exc}", file=sys.stderr)
