@@ -219,7 +219,8 @@ def main() -> None:
             pass
     import pybullet
 
-    print(f"# {ENV_ID}, DIRECT, python {platform.python_version()}, "
+    timed = {"all": f"{ENV_ID}, {WANDER_ID}", "puma": ENV_ID, "wander": WANDER_ID}[args.env]
+    print(f"# {timed}, DIRECT, python {platform.python_version()}, "
           f"pybullet API {pybullet.getAPIVersion()}, pinned: {pinned}")
     print(f"# {args.steps} env steps per run, best of {args.repeats} interleaved runs, "
           f"env kwargs {ENV_KWARGS or 'default'}")

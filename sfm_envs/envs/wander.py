@@ -199,7 +199,7 @@ class WanderEnv(gym.Env):
         robot.sync_encoders()
         robot.read_pose()
         self._reset_done = True
-        self._wheel = np.zeros(2)
+        self._wheel = (0.0, 0.0)
         self._bump = robot.bumped()
         return self._observe(), self._info()
 
@@ -220,22 +220,24 @@ class WanderEnv(gym.Env):
                     f"action has shape {np.shape(action)}; expected (2,): left and right wheel "
                     "speeds in [-1, 1]."
                 )
-        if not (math.isfinite(a[0]) and math.isfinite(a[1])):
+        left, right = float(a[0]), float(a[1])
+        if not (math.isfinite(left) and math.isfinite(right)):
             raise ValueError(
                 f"action {np.asarray(action).tolist()} contains NaN or inf; actions must be "
                 "finite wheel speeds in [-1, 1] (check the policy's output)."
             )
-        a = np.clip(a, -1.0, 1.0)
+        # clip to [-1, 1] and scale to rad/s (scalar code: np.clip costs ~10 us here)
+        cl = min(max(left, -1.0), 1.0) * MAX_WHEEL_SPEED
+        cr = min(max(right, -1.0), 1.0) * MAX_WHEEL_SPEED
         robot = self.robot
-        cmd = a * MAX_WHEEL_SPEED
-        robot.command(cmd)
+        robot.command((cl, cr))
         self.sim.step()
         self._steps += 1
-        measured = robot.read_encoders(self.dt)
-        self._wheel = measured
+        ml, mr = robot.read_encoders(self.dt)
+        self._wheel = (ml, mr)
         # stall detector: the wheels lag the (non-trivial) command for stall_steps in a row
-        c2 = float(cmd @ cmd)
-        lagging = c2 >= self._min_cmd2 and float(measured @ cmd) < self.stall_ratio * c2
+        c2 = cl * cl + cr * cr
+        lagging = c2 >= self._min_cmd2 and ml * cl + mr * cr < self.stall_ratio * c2
         self._lag = self._lag + 1 if lagging else 0
         self._stalled = self._lag >= self.stall_steps
         bump = robot.bumped()
@@ -312,7 +314,7 @@ class WanderEnv(gym.Env):
         self._collisions = 0
         self._n_visited = 0
         self._bump = False
-        self._wheel = np.zeros(2)
+        self._wheel = (0.0, 0.0)
 
     def _visit(self, x: float, y: float) -> int:
         """Mark the coverage cell under ``(x, y)``; 1 if it is free and new, else 0."""
@@ -329,11 +331,11 @@ class WanderEnv(gym.Env):
         if self.range_noise_std > 0:
             ranges = ranges + self.range_noise_std * self.np_random.standard_normal(self.n_rays)
             np.clip(ranges, 0.0, 1.0, out=ranges)
-        wheel = self._wheel * (1.0 / MAX_WHEEL_SPEED)
-        np.clip(wheel, -2.0, 2.0, out=wheel)
+        k = 1.0 / MAX_WHEEL_SPEED
+        wheel = [min(max(w * k, -2.0), 2.0) for w in self._wheel]
         return {
             "ranges": ranges.astype(np.float32),
-            "wheel_speed": wheel.astype(np.float32),
+            "wheel_speed": np.array(wheel, dtype=np.float32),
             "bump": np.array([1.0 if self._bump else 0.0], dtype=np.float32),
             "stalled": np.array([1.0 if self._stalled else 0.0], dtype=np.float32),
         }

@@ -91,6 +91,13 @@ class WanderRobot:
         self.max_range = float(max_range)
         c = sim._require()
         self.client = c
+        # the client's functions, bound once (BulletClient builds a partial on every access)
+        self._motors = c.setJointMotorControlArray
+        self._joint_states = c.getJointStates
+        self._base_pose = c.getBasePositionAndOrientation
+        self._cast = c.rayTestBatch
+        self._contacts = c.getContactPoints
+        self._forces = [MOTOR_TORQUE, MOTOR_TORQUE]
         self.body = sim.load_urdf_text(
             spec.wander_robot_urdf(), basePosition=[0.0, 0.0, spec.WHEEL_RADIUS]
         )
@@ -111,7 +118,7 @@ class WanderRobot:
         #: ray start and end points (n_rays, 3) in the base frame, m
         self.ray_from_local = RAY_START * ring + height
         self.ray_to_local = (RAY_START + self.max_range) * ring + height
-        self._ticks = np.zeros(2)
+        self._ticks = [0.0, 0.0]
         self._last_command = np.zeros(2)
         self._pos = np.zeros(3)
         self._rot = np.eye(3)
@@ -119,12 +126,10 @@ class WanderRobot:
     # -- actuation -------------------------------------------------------------------------
     def command(self, wheel_speeds: np.ndarray) -> None:
         """Set the wheel speed targets ``(left, right)``, rad/s (motor effort ``MOTOR_TORQUE``)."""
-        self._last_command = np.asarray(wheel_speeds, dtype=float)
-        self.client.setJointMotorControlArray(
-            self.body, self.wheels, pybullet.VELOCITY_CONTROL,
-            targetVelocities=[float(wheel_speeds[0]), float(wheel_speeds[1])],
-            forces=[MOTOR_TORQUE, MOTOR_TORQUE],
-        )
+        left, right = float(wheel_speeds[0]), float(wheel_speeds[1])
+        self._last_command = np.array([left, right])
+        self._motors(self.body, self.wheels, pybullet.VELOCITY_CONTROL,
+                     targetVelocities=[left, right], forces=self._forces)
 
     @property
     def last_command(self) -> np.ndarray:
@@ -140,7 +145,7 @@ class WanderRobot:
         c.resetBaseVelocity(self.body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
         for j in self.wheels:
             c.resetJointState(self.body, j, 0.0, 0.0)
-        self._ticks = np.zeros(2)
+        self._ticks = [0.0, 0.0]
         self.command(np.zeros(2))
         self.read_pose()
 
@@ -149,7 +154,7 @@ class WanderRobot:
 
         Also caches the base position and rotation used by :meth:`ranges` and :meth:`pose`.
         """
-        pos, quat = self.client.getBasePositionAndOrientation(self.body)
+        pos, quat = self._base_pose(self.body)
         x, y, z, w = quat
         self._pos = np.array(pos)
         self._rot = np.array([
@@ -170,22 +175,24 @@ class WanderRobot:
 
     def wheel_angles(self) -> np.ndarray:
         """Wheel angles ``(left, right)`` (rad), positive rolling forwards."""
-        states = self.client.getJointStates(self.body, self.wheels)
+        states = self._joint_states(self.body, self.wheels)
         return np.array([states[0][0], states[1][0]])
 
-    def read_encoders(self, dt: float) -> np.ndarray:
-        """Wheel speeds ``(2,)`` rad/s from the encoder tick change since the last call.
+    def read_encoders(self, dt: float) -> tuple[float, float]:
+        """Wheel speeds ``(left, right)`` rad/s from the encoder tick change since the last call.
 
         ``dt`` (s) is the time since that call (the control period).
         """
-        ticks = np.floor(self.wheel_angles() / _TICK)
-        speed = (ticks - self._ticks) * (_TICK / dt)
+        states = self._joint_states(self.body, self.wheels)
+        ticks = [math.floor(states[0][0] / _TICK), math.floor(states[1][0] / _TICK)]
+        k = _TICK / dt
+        speed = ((ticks[0] - self._ticks[0]) * k, (ticks[1] - self._ticks[1]) * k)
         self._ticks = ticks
         return speed
 
     def sync_encoders(self) -> None:
         """Make the next :meth:`read_encoders` measure from the current wheel angles."""
-        self._ticks = np.floor(self.wheel_angles() / _TICK)
+        self._ticks = [math.floor(a / _TICK) for a in self.wheel_angles()]
 
     def ranges(self) -> tuple[np.ndarray, list[int]]:
         """Normalised ranges ``(n_rays,)`` in [0, 1] and the id of the body each ray hit (-1).
@@ -197,7 +204,7 @@ class WanderRobot:
         rot, pos = self._rot, self._pos
         start = (self.ray_from_local @ rot.T + pos).tolist()
         end = (self.ray_to_local @ rot.T + pos).tolist()
-        hits = self.client.rayTestBatch(start, end)
+        hits = self._cast(start, end)
         me = self.body
         # self-hits are filtered (read as no hit); none occur, the ring is above the body
         ids = [h[0] if h[0] != me else -1 for h in hits]
@@ -206,4 +213,4 @@ class WanderRobot:
 
     def bumped(self) -> bool:
         """Whether the body (not a wheel or caster) touches anything."""
-        return len(self.client.getContactPoints(bodyA=self.body, linkIndexA=-1)) > 0
+        return len(self._contacts(bodyA=self.body, linkIndexA=-1)) > 0
