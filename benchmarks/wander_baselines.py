@@ -33,8 +33,9 @@ ENV_ID = "sfm_envs/Wander-v0"
 def run_episode(kind: str, arena: int, steps: int
                 ) -> tuple[EpisodeMetrics, float, list[tuple[str, float]]]:
     """One episode of ``steps`` steps in arena ``arena``: its metrics, wall-clock seconds, and
-    for each jam the kind of the nearest wall (``"open"`` beyond 0.5 m: a movable object or
-    nothing static) and the jam's duration."""
+    for each jam the kind of the nearest wall (``"... (end)"`` when met end-on beyond the end
+    of a thin wall; ``"open"`` beyond 0.5 m: a movable object or nothing static) and the jam's
+    duration."""
     env = gym.make(ENV_ID, arena_seed=arena, max_episode_steps=steps)
     ctrl = make_operator(env, "wander", seed=arena) if kind == "teacher" \
         else make_naive_controller(env)
@@ -51,8 +52,9 @@ def run_episode(kind: str, arena: int, steps: int
     m = rec.metrics()
     places = []
     for (x, y), length in zip(m.jam_xy, m.jam_durations, strict=True):
-        wall, dist = env.unwrapped.arena.nearest_wall(float(x), float(y))
-        places.append((wall if dist < 0.5 else "open", float(length)))
+        wall, dist, at_end = env.unwrapped.arena.nearest_wall(float(x), float(y))
+        place = "open" if dist >= 0.5 else (f"{wall} (end)" if at_end else wall)
+        places.append((place, float(length)))
     env.close()
     return m, elapsed, places
 
@@ -104,15 +106,16 @@ def main() -> None:
         print(f"{label:<42} {fmt.format(sums['teacher'][key]):>10} "
               f"{fmt.format(sums['naive'][key]):>10}")
     print()
-    print("where the jams started (nearest wall's feature within 0.5 m): count / total s stuck")
+    print("where the jams started (feature of the nearest wall within 0.5 m; '(end)': beyond the "
+          "end of a thin wall): count / total s stuck")
     kinds = sorted({k for v in places.values() for k, _ in v})
-    print(f"{'place':<12} {'teacher':>16} {'naive':>16}")
+    print(f"{'place':<16} {'teacher':>16} {'naive':>16}")
     for place in kinds:
         cells = []
         for kind in ("teacher", "naive"):
             ds = [d for k, d in places[kind] if k == place]
             cells.append(f"{len(ds):d} / {sum(ds):.0f} s")
-        print(f"{place:<12} {cells[0]:>16} {cells[1]:>16}")
+        print(f"{place:<16} {cells[0]:>16} {cells[1]:>16}")
     total_steps = steps * args.arenas
     print(f"# wall clock: teacher {wall['teacher']:.0f} s, naive {wall['naive']:.0f} s "
           f"({total_steps / wall['teacher']:.0f} and {total_steps / wall['naive']:.0f} "

@@ -142,11 +142,15 @@ class Arena:
             pts = pts[np.hypot(pts[:, 0] - m.x, pts[:, 1] - m.y) > 0.45]
         return pts
 
-    def nearest_wall(self, x: float, y: float) -> tuple[str, float]:
-        """Feature kind of the static wall nearest to ``(x, y)`` and its distance, m."""
+    def nearest_wall(self, x: float, y: float) -> tuple[str, float, bool]:
+        """The static wall nearest to ``(x, y)``: its feature kind, its distance (m), and
+        whether the point lies beyond one of the wall's ends (a thin wall met end-on)."""
         d = [float(_distance_to_boxes(np.array([x]), np.array([y]), [w])[0]) for w in self.walls]
         k = int(np.argmin(d))
-        return self.wall_kinds[k], d[k]
+        w = self.walls[k]
+        along = abs(math.cos(w.yaw) * (x - w.x) + math.sin(w.yaw) * (y - w.y))
+        at_end = w.hy <= WALL_THICKNESS / 2 + 1e-9 and along > w.hx
+        return self.wall_kinds[k], d[k], bool(at_end)
 
     def build(self, sim: Simulation) -> tuple[list[int], list[int]]:
         """Create the floor, the static walls and the movables in ``sim``.

@@ -455,6 +455,43 @@ def test_a_thin_wall_between_rays_jams_the_naive_controller_and_the_teacher_esca
         env.close()
 
 
+def test_vector_env_and_sb3_evaluate_policy_with_the_teacher():
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    vec = gym.vector.SyncVectorEnv(
+        [lambda k=k: gym.make(ENV_ID, arena_seed=k) for k in range(2)])
+    try:
+        obs, _ = vec.reset(seed=0)
+        assert obs["ranges"].shape == (2, 16)
+        for _ in range(5):
+            obs, *_ = vec.step(vec.action_space.sample())
+        assert len({e.unwrapped.sim.client._client for e in vec.envs}) == 2  # two worlds
+    finally:
+        vec.close()
+    venv = DummyVecEnv([lambda: Monitor(gym.make(ENV_ID, arena_seed=2, max_episode_steps=200))])
+    try:
+        teacher = make_operator(venv.envs[0], "wander", seed=0)
+        mean, std = evaluate_policy(teacher, venv, n_eval_episodes=1, deterministic=True)
+        assert np.isfinite(mean) and mean > 0  # it reached new cells in 10 s
+    finally:
+        venv.close()
+
+
+def test_nearest_wall_tells_an_end_on_contact_from_a_side_contact():
+    arena = generate_arena(0)
+    k = next(i for i, kind in enumerate(arena.wall_kinds) if kind == "corridor")
+    w = arena.walls[k]
+    c, s = math.cos(w.yaw), math.sin(w.yaw)
+    side = (w.x - s * (w.hy + 0.2), w.y + c * (w.hy + 0.2))  # 0.2 m off its long face
+    end = (w.x + c * (w.hx + 0.2), w.y + s * (w.hx + 0.2))  # 0.2 m beyond its end
+    kind, dist, at_end = arena.nearest_wall(*side)
+    assert kind == "corridor" and dist == pytest.approx(0.2) and not at_end
+    kind, dist, at_end = arena.nearest_wall(*end)
+    assert kind == "corridor" and dist == pytest.approx(0.2) and at_end
+
+
 # -- metrics ----------------------------------------------------------------------------------
 def test_metrics_on_a_synthetic_trajectory():
     dt = 0.05
