@@ -16,11 +16,10 @@ feature kind of each wall, ``"outer"`` for the outer walls):
 
 ``dead_end``
     a U of three walls, interior 0.5-0.8 m wide (the robot is 0.356 m across) and 0.7-1.2 m
-    deep, opening towards the arena's interior (as the wedge): a reactive avoider that only
-    turns drives in, sees walls equally on both sides and pushes into the end;
+    deep, opening towards the arena's interior;
 ``wedge``
-    two walls 1.0-1.4 m long meeting at 40-70 degrees (a concave V): the robot jams where the
-    V narrows to its diameter;
+    two walls 1.0-1.4 m long meeting at 40-70 degrees (a concave V, opening towards the
+    interior), narrowing below the robot's diameter;
 ``corridor``
     two parallel walls 1.2-1.6 m long (shorter in a small arena) with a 0.5-0.7 m gap;
 ``corner``
@@ -35,7 +34,12 @@ feature kind of each wall, ``"outer"`` for the outer walls):
 Every arena has two dead ends, a wedge, a corridor, a corner, a block of boxes, a block of
 movables and an empty block, plus one random extra feature. **Movable objects** (``movables``):
 light boxes (0.16-0.30 m on a side, 0.2 m tall, 0.2-0.8 kg) the robot can push; 4-6 per arena.
-All obstacles are at least 0.2 m tall, above the range rays (0.10 m).
+All obstacles are at least 0.2 m tall, above the range rays (0.15 m).
+
+Where a naive avoider jams (measured over 20 arenas x 5 min, ``benchmarks/wander_baselines.py``):
+mostly head-on against the *ends* of thin walls (5 cm, narrower than the gap between two rays
+at close range, so the ring does not see them), above all the ends of the dead ends' walls,
+and in wedges; a round robot that turns on the spot usually turns round inside a U.
 
 Free space and coverage
 -----------------------

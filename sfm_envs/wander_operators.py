@@ -19,10 +19,11 @@ A careful human teleoperator with a joystick, watching the robot. Modes:
     Drive at ``cruise`` (0.6 of full speed), slowing down as the nearest obstacle in the front
     +-45 degrees gets closer than ``slow_distance`` (0.7 m; down to 0.25 of cruise). Steer
     towards open space: the turn rate is ``k_open`` times the bearing of the range-weighted
-    mean direction of the front +-90 degrees (weights ``d_k^2``), plus ``k_avoid`` times the
-    lateral push of the obstacles closer than ``avoid_distance`` (0.5 m; weight
-    ``(1 - d_k / avoid_distance)^2``), plus a slow random meander (an Ornstein-Uhlenbeck turn rate
-    with standard deviation ``meander_std`` and correlation time ``meander_time``).
+    mean direction of the front +-90 degrees (weights ``d_k^2``; ``k_open`` 1.5), minus
+    ``k_avoid`` (5) times the lateral push ``sum_k w_k sin(b_k)`` of the obstacles closer than
+    ``avoid_distance`` (0.4 m; ``w_k = (1 - d_k / avoid_distance)^2``), both scaled by
+    ``cruise``, plus a slow random meander (an Ornstein-Uhlenbeck turn rate with standard
+    deviation ``meander_std`` = 0.3 and correlation time ``meander_time`` = 3 s).
 ``back``
     On a stall, a bump, or a *jam*, back up at ``back_speed`` (0.4) for 0.6-1.2 s (drawn), or
     until the rear +-45 degrees is closer than 0.1 m. A jam is what a watching human sees: the
@@ -45,11 +46,14 @@ The naive controller, :class:`NaiveAvoider`
 -------------------------------------------
 A Braitenberg-style reactive avoider that never backs up: forward speed ``v = cruise * clip((f -
 stop_distance) / (slow_distance - stop_distance), v_min, 1)`` with ``f`` the nearest range in the
-front +-45 degrees and ``v_min = 0.2 > 0``; turn rate ``omega = -k_avoid * sum_k w_k sin(b_k)``
-with ``w_k = (1 - d_k / avoid_distance)^2`` for rays closer than ``avoid_distance``: it turns away
-from the nearer side. No memory, no delay, no noise, no reaction to the bumper or the stall flag.
-Where the pushes from both sides balance (a dead end, a wedge, a head-on corner) it keeps
-creeping forward into the obstacle.
+front +-45 degrees and ``v_min = 0.2 > 0``; turn rate ``omega = -k_avoid * cruise * sum_k w_k
+sin(b_k)`` (``k_avoid`` 6) with ``w_k = (1 - d_k / avoid_distance)^2`` for rays closer than
+``avoid_distance`` (0.5 m): it turns away from the nearer side. No memory, no delay, no noise,
+no reaction to the bumper or the stall flag. Where the pushes from both sides balance, or where
+the ring does not see the obstacle at all (a 5 cm wall met end-on between two rays, 22.5 degrees
+apart with 16 rays), it keeps creeping forward into it. A round robot that can turn on the spot
+is not trapped by a dead end's shape alone: inside a U the naive avoider usually turns round
+(measured: out of 0.42-0.6 m wide Us in 7-12 s); it jams at wall ends, in wedges and corners.
 """
 
 from __future__ import annotations
