@@ -1035,15 +1035,26 @@ def _numeric_info_dev(info: dict[str, Any], rec: dict[str, Any], t: int) -> floa
 
 
 class _VideoWriter:
-    """Frames to ``.gif`` (Pillow), a directory of PNGs, or ``.mp4`` (needs imageio[ffmpeg])."""
+    """Frames to ``.gif`` (Pillow), a directory of PNGs, or ``.mp4`` (needs imageio[ffmpeg]).
 
-    def __init__(self, path: str | os.PathLike, fps: float) -> None:
+    Every ``stride``-th frame is kept (``wants()`` tells the caller whether to render the next
+    one); PNGs are written as they come, GIF frames are kept palette-quantised in memory (about
+    77 kB each at 320 x 240), so long GIFs are thinned to at most ``MAX_GIF_FRAMES``.
+    """
+
+    MAX_GIF_FRAMES = 1000
+
+    def __init__(self, path: str | os.PathLike, fps: float, stride: int = 1) -> None:
         self.path = Path(path)
         self.fps = float(fps)
+        if int(stride) < 1:
+            raise ValueError(f"video stride={stride!r} must be >= 1.")
+        self.stride = int(stride)
         suffix = self.path.suffix.lower()
+        self._ffmpeg: Any = None
         if suffix in (".mp4", ".avi", ".mov", ".mkv", ".webm"):
             try:
-                import imageio.v2 as imageio  # noqa: F401
+                import imageio.v2 as imageio
                 import imageio_ffmpeg  # noqa: F401
             except ImportError as exc:
                 raise ValueError(
@@ -1052,37 +1063,53 @@ class _VideoWriter:
                     "animated GIF (--video out.gif) or PNG frames (--video frames_dir/) with "
                     "Pillow, which is installed."
                 ) from exc
-            self.kind = "ffmpeg"
+            self.kind = "ffmpeg"  # pragma: no cover - needs imageio[ffmpeg]
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._ffmpeg = imageio.get_writer(self.path, fps=self.fps / self.stride)
         elif suffix == ".gif":
             self.kind = "gif"
         elif suffix == "" or self.path.is_dir():
             self.kind = "png"
+            self.path.mkdir(parents=True, exist_ok=True)
         else:
             raise ValueError(f"--video {self.path}: use .gif, .mp4 or a directory for PNGs.")
-        self.frames: list[np.ndarray] = []
+        self._gif: list[Any] = []
+        self._seen = 0
+        self.frames = 0
+
+    def wants(self) -> bool:
+        """Whether the next frame offered will be kept."""
+        return self._seen % self.stride == 0
 
     def add(self, frame: np.ndarray | None) -> None:
-        if frame is not None:
-            self.frames.append(np.asarray(frame, dtype=np.uint8))
-
-    def close(self) -> None:
+        """Offer a ``uint8 (H, W, 3)`` frame (``None`` is ignored)."""
+        keep = self.wants()
+        self._seen += 1
+        if frame is None or not keep:
+            return
         from PIL import Image
 
-        if not self.frames:
-            raise RuntimeError("no frames were rendered; nothing to write.")
+        img = np.asarray(frame, dtype=np.uint8)
         if self.kind == "png":
-            self.path.mkdir(parents=True, exist_ok=True)
-            for i, f in enumerate(self.frames):
-                Image.fromarray(f).save(self.path / f"frame_{i:05d}.png")
+            Image.fromarray(img).save(self.path / f"frame_{self.frames:05d}.png")
         elif self.kind == "gif":
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            images = [Image.fromarray(f) for f in self.frames]
-            images[0].save(self.path, save_all=True, append_images=images[1:],
-                           duration=max(20, int(round(1000.0 / self.fps))), loop=0)
+            self._gif.append(Image.fromarray(img).quantize(colors=256))
         else:  # pragma: no cover - needs imageio[ffmpeg]
-            import imageio.v2 as imageio
+            self._ffmpeg.append_data(img)
+        self.frames += 1
 
-            imageio.mimwrite(self.path, self.frames, fps=self.fps)
+    def close(self) -> None:
+        """Finish the file; an error if no frame was written."""
+        if self._ffmpeg is not None:  # pragma: no cover - needs imageio[ffmpeg]
+            self._ffmpeg.close()
+        if self.frames == 0:
+            raise RuntimeError("no frames were rendered; nothing to write.")
+        if self.kind == "gif":
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            ms = max(20, int(round(1000.0 * self.stride / self.fps)))
+            self._gif[0].save(self.path, save_all=True, append_images=self._gif[1:],
+                              duration=ms, loop=0)
+            self._gif = []
 
 
 def replay(
@@ -1095,6 +1122,7 @@ def replay(
     realtime: bool | None = None,
     warm_up: bool = True,
     progress: bool = False,
+    video_stride: int | None = None,
 ) -> ReplayReport:
     """Replay episodes (default all) by their actions, and optionally from the stored states.
 
@@ -1119,6 +1147,8 @@ def replay(
         history.
     progress:
         Show a progress bar (stderr), one tick per replayed episode.
+    video_stride:
+        Keep every n-th frame (default 1; for a GIF enough to keep at most 1000 frames).
     """
     from sfm_envs.teleop.base import RealtimePacer, control_period
 
@@ -1148,7 +1178,15 @@ def replay(
         warmed = 0
         try:
             if video is not None:
-                writer = _VideoWriter(video, fps=1.0 / control_period(env))
+                stride = video_stride
+                if stride is None:
+                    stride = 1
+                    if str(video).lower().endswith(".gif"):
+                        lengths = ds.storage.get_episode_metadata(
+                            [int(ds.episode_indices[k]) for k in wanted])
+                        total = sum(int(m["total_steps"]) + 1 for m in lengths)
+                        stride = -(-total // _VideoWriter.MAX_GIF_FRAMES)
+                writer = _VideoWriter(video, fps=1.0 / control_period(env), stride=stride)
             if (render == "human" and realtime is not False) or realtime:
                 pacer = RealtimePacer(control_period(env))
             client = _client(env)
@@ -1180,7 +1218,7 @@ def replay(
                               warm_up_episodes=warmed)
         if writer is not None:
             writer.close()
-            report.video, report.frames = writer.path, len(writer.frames)
+            report.video, report.frames = writer.path, writer.frames
         return report
 
 
@@ -1210,7 +1248,7 @@ def _replay_actions(env: gym.Env, client: Any, ep: Any, k: int, seed: int | None
     reward_dev = 0.0
     flags = True
     if writer is not None:
-        writer.add(env.render())
+        writer.add(env.render() if writer.wants() else None)
     if pacer is not None:
         pacer.reset()
     n = len(ep.rewards)
@@ -1227,7 +1265,7 @@ def _replay_actions(env: gym.Env, client: Any, ep: Any, k: int, seed: int | None
         if bool(term) != bool(ep.terminations[t]) or (bool(trunc) and not ep.truncations[t]):
             flags = False
         if writer is not None:
-            writer.add(env.render())
+            writer.add(env.render() if writer.wants() else None)
         if pacer is not None:
             pacer.wait()
         if (term or trunc) and t < n - 1:
@@ -1339,12 +1377,15 @@ def replay_main(argv: Sequence[str] | None = None) -> int:
                    help="skip the state-restore replay")
     p.add_argument("--no-warm-up", action="store_true",
                    help="do not replay the episodes before the first requested one")
+    p.add_argument("--video-stride", type=int, default=None,
+                   help="keep every n-th frame (default 1; GIFs thinned to <= 1000 frames)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     try:
         report = replay(a.dataset_id, episodes=a.episode, render=a.render, video=a.video,
                         data_path=a.data_path, state_restore=not a.no_state_restore,
-                        warm_up=not a.no_warm_up, progress=not a.no_progress)
+                        warm_up=not a.no_warm_up, progress=not a.no_progress,
+                        video_stride=a.video_stride)
     except (DatasetError, ValueError, RuntimeError) as exc:
         print(f"sfm-replay: error: {exc}", file=sys.stderr)
         return 2

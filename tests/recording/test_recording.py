@@ -382,6 +382,10 @@ def test_cli_record_and_replay(root, tmp_path, capsys):
     frames = tmp_path / "frames"
     assert replay_main([ds_id, "--video", str(frames), "--no-state-restore"]) == 0
     assert len(list(frames.glob("frame_*.png"))) == STEPS + 1
+    thin = tmp_path / "thin"
+    assert replay_main([ds_id, "--video", str(thin), "--video-stride", "4"]) == 0
+    assert len(list(thin.glob("frame_*.png"))) == -(-(STEPS + 1) // 4)
+    assert "(EXACT)" in capsys.readouterr().out  # rendering only some frames changes nothing
     capsys.readouterr()
     import importlib.util
 
