@@ -12,7 +12,9 @@
 3. **hold** (15 %) at the peak; 4. **ramp down** (25 %) back to ``f_low``.
 
 Per press (all drawn from the operator's seeded generator): the peak magnitude log-uniform in
-``force_range`` (default 0.5 N to 30 N); in ujoint mode the sign alternates (push, pull), so both
+``force_range`` (default 0.5 N to 30 N), stratified: every block of :data:`STRATA` (8) presses
+has one peak in each of 8 log-spaced bins, in random order, so the whole range is covered in
+any session of 8 presses or more; in ujoint mode the sign alternates (push, pull), so both
 sensors see each direction and its opposite; the press direction uniform over the disc of the
 direction cone (azimuth/elevation); each wrist angle uniform in ``±wrist_fraction`` of the
 environment's ``wrist_range``. The wrists of both fingers change independently from press to
@@ -38,7 +40,10 @@ import numpy as np
 
 from sfm_envs.envs.finger_press import FingerPressEnv
 
-__all__ = ["PressOperator", "make_press_operator"]
+__all__ = ["PressOperator", "make_press_operator", "STRATA"]
+
+#: Presses per block; each block has one peak magnitude in each of STRATA log-spaced bins.
+STRATA = 8
 
 
 def _blend(s: float) -> float:
@@ -54,7 +59,7 @@ class PressOperator:
     ----------
     env: a ``FingerPress-v0`` environment (wrapped or not).
     seed: seeds the plan and the tremor.
-    force_range: ``(lo, hi)`` N, the peak magnitudes (log-uniform).
+    force_range: ``(lo, hi)`` N, the peak magnitudes (stratified log-uniform).
     press_time: s per press.
     f_low: N, the force between presses (< 0 lifts off; dome coupling; always 0 in ujoint mode).
     wrist_fraction: wrist angles uniform in ``±wrist_fraction * env.wrist_range``.
@@ -107,6 +112,7 @@ class PressOperator:
         self._ou = np.zeros(3)
         self._prev = np.zeros(6)  # (az, el, 4 wrists) normalised, of the previous press
         self._press_index = -1
+        self._queue: list[float] = []
         self._new_press()
 
     def _new_press(self) -> None:
@@ -114,7 +120,10 @@ class PressOperator:
         self._press_index += 1
         self._prev = getattr(self, "_cur", np.zeros(6)).copy()
         lo, hi = self.force_range
-        mag = float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+        if not self._queue:  # a block of STRATA presses, one per log-spaced magnitude bin
+            edges = np.linspace(np.log(lo), np.log(hi), STRATA + 1)
+            self._queue = list(np.exp(rng.uniform(edges[:-1], edges[1:]))[rng.permutation(STRATA)])
+        mag = float(self._queue.pop())
         sign = -1.0 if (self.env.coupling == "ujoint" and self._press_index % 2) else 1.0
         # uniform over the disc of normalised (az, el)
         rad, ang = np.sqrt(rng.uniform()), rng.uniform(0.0, 2 * np.pi)

@@ -251,13 +251,14 @@ def test_operator_covers_the_magnitude_range_and_both_sensing_spaces(dome_sessio
     s = dome_session
     mag_a = np.linalg.norm(s["fa"], axis=1)
     peaks = np.abs(s["cmd"])
-    assert peaks.max() > 15.0 and np.sum((mag_a > 0.5) & (mag_a < 2.0)) > 50
+    # stratified: 12 presses hold one block of 8 log-spaced bins, the top one 18.6-30 N
+    assert peaks.max() > 18.0 and np.sum((mag_a > 0.5) & (mag_a < 2.0)) > 50
     loaded = mag_a > 0.5
     for f in (s["fa"], s["fb"]):
         d = f[loaded] / np.linalg.norm(f[loaded], axis=1, keepdims=True)
         eig = np.linalg.eigvalsh(np.cov(d.T))
         # directions span 3-D in each sensor frame; the smallest variance is along the dome
-        # axis (measured 0.0125 for a and 0.0177 for b here; 0.021 for a uniform 60-degree cap)
+        # axis (measured 0.057 for a and 0.019 for b here; 0.021 for a uniform 60-degree cap)
         assert eig.min() > 0.008, eig
     # equal magnitudes up to the dome weights and inertia during the whole session
     diff = np.abs(mag_a - np.linalg.norm(s["fb"], axis=1))
