@@ -524,10 +524,15 @@ def record(
         raise ValueError(f"episodes={episodes!r} must be >= 1.")
     if options is not None:
         _check_options(options)
+    try:
+        json.dumps(env_kwargs or {})
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"env_kwargs={env_kwargs!r} must be JSON-serialisable (they are kept in "
+                         f"the dataset's env spec): {exc}") from exc
     import minari
     from minari.storage.datasets_root_dir import get_dataset_path
 
-    from sfm_envs.teleop import make_device
+    from sfm_envs.teleop import HUMAN_DEVICES, make_device
     from sfm_envs.teleop.base import RealtimePacer, control_period
 
     with _minari_path(data_path):
@@ -537,8 +542,11 @@ def record(
                 f"dataset {dataset_id!r} already exists at {target}; pass --overwrite "
                 "(overwrite=True) to replace it, or choose another name or version."
             )
+        # a person needs to see the robot: human devices open the GUI (the dataset's env spec
+        # is kept headless, see _clean_spec)
+        human = isinstance(device, str) and device in HUMAN_DEVICES
         env = make_env(env_id, task, env_kwargs, max_episode_steps,
-                       render_mode="human" if device == "keyboard" else None)
+                       render_mode="human" if human else None)
         ctx = _RecordingContext()
         dt = control_period(env)
         # set-up errors (a device that cannot start) are raised as they are

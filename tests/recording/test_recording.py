@@ -302,11 +302,31 @@ def test_bad_arguments_fail_before_anything_is_written(root, tmp_path):
         record(WANDER, "test/x/y-v0", episodes=1, options={"arena_seed": None}, progress=False)
     with pytest.raises(ValueError, match="does not apply"):
         record(WANDER, "test/x/y-v0", task="calibrate", episodes=1, progress=False)
+    with pytest.raises(ValueError, match="JSON"):
+        record(PUMA, "test/x/y-v0", episodes=1, env_kwargs={"payload_mass": object()},
+               progress=False)
     a_file = tmp_path / "file"
     a_file.write_text("x")
     with pytest.raises(ValueError, match="is a file"):
         record(PUMA, "test/x/y-v0", episodes=1, data_path=a_file, progress=False)
     assert not (root / "test").exists()
+
+
+def test_recorded_env_spec_is_headless():
+    # a human device records with the GUI open; the dataset must recover a headless env
+    from sfm_envs.recording import _clean_spec
+
+    env = gym.make(PUMA, render_mode="rgb_array", max_episode_steps=7)
+    try:
+        assert env.spec.kwargs.get("render_mode") == "rgb_array"
+        spec = _clean_spec(env)
+        assert "render_mode" not in spec.kwargs and spec.max_episode_steps == 7
+        assert env.spec.kwargs.get("render_mode") == "rgb_array"  # the env's own spec intact
+        again = gym.make(spec)
+        assert again.unwrapped.render_mode is None
+        again.close()
+    finally:
+        env.close()
 
 
 def test_info_structure_is_fixed(root):
