@@ -395,12 +395,17 @@ class RecordSummary:
     episode_steps: list[int] = field(default_factory=list)
     interrupted: str | None = None
     discarded_steps: int = 0
+    kept_partial_steps: int = 0
     root: Path | None = None
 
     def describe(self) -> str:
         """The end-of-recording summary (several lines)."""
         lines = []
-        if self.interrupted:
+        if self.interrupted and self.kept_partial_steps:
+            lines.append(f"INTERRUPTED ({self.interrupted}): every completed episode was kept, "
+                         f"and the partial one ({self.kept_partial_steps} steps) too, marked "
+                         "truncated.")
+        elif self.interrupted:
             lines.append(f"INTERRUPTED ({self.interrupted}): the partial episode "
                          f"({self.discarded_steps} steps) was discarded; every completed "
                          "episode was kept.")
@@ -474,6 +479,7 @@ def record(
     stream: TextIO | None = None,
     author: str = "sfm-toolkit",
     description: str | None = None,
+    keep_partial: bool = False,
 ) -> RecordSummary:
     """Record ``episodes`` demonstrations of ``env_id`` into the Minari dataset ``dataset_id``.
 
@@ -506,6 +512,9 @@ def record(
         Scripted operators act with ``deterministic=False`` (their white command noise).
     progress, stream:
         Show a progress bar (stderr); print messages to ``stream`` (default stdout).
+    keep_partial:
+        On an interruption keep the partial episode too, marked truncated (a person's
+        demonstration cut short); by default it is dropped.
 
     Returns
     -------
@@ -608,8 +617,16 @@ def record(
                 except (KeyboardInterrupt, Exception) as exc:
                     interrupted = exc
                     buf = collector._buffer  # the partial episode (Minari keeps it in memory)
-                    summary.discarded_steps = len(buf) if buf is not None else 0
-                    collector._buffer = None  # drop it: only completed episodes are saved
+                    n_partial = len(buf) if buf is not None else 0
+                    if keep_partial and n_partial > 0:
+                        # Minari flushes it at create_dataset, marking its last step truncated
+                        summary.kept_partial_steps = n_partial
+                        summary.episodes += 1
+                        summary.steps += n_partial
+                        summary.episode_steps.append(n_partial)
+                    else:
+                        summary.discarded_steps = n_partial
+                        collector._buffer = None  # drop it: only completed episodes are saved
                     summary.interrupted = ("Ctrl-C" if isinstance(exc, KeyboardInterrupt)
                                            else f"{type(exc).__name__}: {exc}")
                 finally:
@@ -1340,6 +1357,8 @@ def record_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--options", default=None, help="JSON object of reset options")
     p.add_argument("--stochastic", action="store_true",
                    help="scripted operator with its white command noise (deterministic=False)")
+    p.add_argument("--keep-partial", action="store_true",
+                   help="on Ctrl-C keep the interrupted episode too (marked truncated)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     try:
@@ -1349,7 +1368,7 @@ def record_main(argv: Sequence[str] | None = None) -> int:
                env_kwargs=_json_arg(a.env_kwargs, "--env-kwargs"),
                max_episode_steps=a.max_episode_steps,
                options=_json_arg(a.options, "--options"), stochastic=a.stochastic,
-               progress=not a.no_progress)
+               progress=not a.no_progress, keep_partial=a.keep_partial)
     except RecordingInterrupted as exc:
         cause = exc.__cause__
         if isinstance(cause, KeyboardInterrupt):

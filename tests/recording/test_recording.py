@@ -231,6 +231,19 @@ def test_interrupted_recording_keeps_completed_episodes(exc, root, capsys):
     assert replay(ds_id).exact
 
 
+def test_interrupted_recording_can_keep_the_partial_episode(root, capsys):
+    ds_id = "test/wander/partial-v0"
+    with pytest.raises(RecordingInterrupted) as info:
+        record(WANDER, ds_id, device=lambda env: FailingDevice(env, 1, 12, KeyboardInterrupt()),
+               episodes=3, max_episode_steps=STEPS, progress=False, keep_partial=True)
+    assert info.value.summary.episode_steps == [STEPS, 12]
+    assert "the partial one (12 steps) too" in capsys.readouterr().out
+    ds = minari.load_dataset(ds_id)
+    assert ds.total_episodes == 2 and len(ds[1].actions) == 12
+    assert ds[1].truncations[-1] and not ds[1].terminations.any()
+    assert replay(ds_id).exact
+
+
 def test_interrupt_in_first_episode_writes_nothing_and_says_so(root, capsys):
     ds_id = "test/puma/nothing-v0"
     with pytest.raises(RecordingInterrupted):
