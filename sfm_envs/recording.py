@@ -23,9 +23,9 @@ Recording (:func:`record`, CLI ``sfm-record``)
     the resolved environment settings (``env_attrs``: payload, sensor seed, ...).
 
     Ctrl-C (handled at a step boundary) or an exception in the middle of an episode drops that
-    partial episode and saves every completed one as a valid dataset, then raises
-    :class:`RecordingInterrupted` saying so. An existing dataset id is never replaced unless
-    ``overwrite=True``.
+    partial episode (``keep_partial`` keeps it, truncated) and saves every completed one as a
+    valid dataset, then raises :class:`RecordingInterrupted` saying so. An existing dataset id
+    is never replaced unless ``overwrite=True``.
 
 Replay (:func:`replay`, CLI ``sfm-replay``)
     *Action replay*: recover the environment, reset it with the episode's seed and options,
@@ -34,6 +34,9 @@ Replay (:func:`replay`, CLI ``sfm-replay``)
     *State-restore replay*: reset the same way, then before every step put the simulator into
     the stored state (:func:`set_world_state`) and step the recorded action; it reports the
     read-back error of the restore and the one-step deviations from the recorded next step.
+    Episodes before the first requested one are replayed first (unreported), so each episode
+    meets the simulator history it was recorded with (Wander-v0 with a fixed arena depends on
+    it: PyBullet's ``restoreState`` does not restore the boxes' sleeping state).
 
 Loaders
     :func:`load_dataset` (clear errors naming the missing or broken file),
