@@ -22,8 +22,9 @@ Stall detection (as a robot would do it, from commanded vs measured wheel speed)
     the wheels *lag* when the command is non-trivial, ``|u| >= stall_min_command * ||(1, 1)||``
     ``* MAX_WHEEL_SPEED``, and the measured motion along the command is less than
     ``stall_ratio`` (0.3) of it: ``m . u < stall_ratio |u|^2``. The robot is *stalled* once the
-    wheels have lagged for ``stall_time`` s in a row (default 0.3 s; a start from rest or a
-    reversal at full speed takes about 0.2 s). No pose or contact information is used.
+    wheels have lagged for ``stall_time`` s in a row (default 0.3 s; in free space the wheels
+    lag for at most 3 steps, 0.15 s, when starting or reversing a turn at 0.8 of full speed,
+    measured). No pose or contact information is used.
 
 Reward (for reinforcement learning)
     ``+1`` per coverage cell entered for the first time in the episode, ``-1`` per collision (a

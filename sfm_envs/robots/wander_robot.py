@@ -24,7 +24,7 @@ Sensors
   start lies inside the body's bounding box costs a GJK ray cast against the body's cylinder
   (2-2.5 us per ray, measured; PyBullet's ``collisionFilterMask`` is applied after it): 16 rays
   at mid-body height cost about 30 us more per step than the whole batch above the body.
-* **wheel encoders** (:meth:`WanderRobot.wheel_speeds`): wheel angle quantised to
+* **wheel encoders** (:meth:`WanderRobot.read_encoders`): wheel angle quantised to
   ``ENCODER_TICKS`` ticks per revolution (the Kobuki's 2578.33), speed = tick difference over the
   control period (rad/s), as a robot computes it.
 * **bumper** (:meth:`WanderRobot.bumped`): any contact of the body (``base_link``); the wheels
