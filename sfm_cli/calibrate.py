@@ -178,6 +178,8 @@ def load_groups(dataset_ids: Sequence[str], data_path: str | None, gauge_key: st
     and a summary (episodes and samples per dataset, saturated samples dropped)."""
     from sfm_envs.recording import calibration_trials, load_dataset
 
+    if len(set(dataset_ids)) != len(dataset_ids):
+        raise CLIError(f"dataset ids {list(dataset_ids)} repeat a dataset; give each once.")
     groups: dict[tuple, TrialGroup] = {}
     sensor: SensorInfo | None = None
     summary: dict[str, Any] = {"datasets": [], "saturated_dropped": 0}
@@ -394,7 +396,8 @@ def fit_sfm(groups: list[TrialGroup], dof: int, bias: bool,
         try:
             est.fit_trials([g.Z for g in groups], [g.arm for g in groups], loads)
         except CalibrationError as exc:
-            raise CLIError(f"{exc} ({names})") from exc
+            hint = "" if bias else "; with --no-bias the readings must already be bias-free"
+            raise CLIError(f"{exc} ({names}{hint})") from exc
         diag = est.diagnostics_
         report = {
             "trials": [_sfm_trial_diag(d) for d in diag["trials"]],
@@ -430,7 +433,9 @@ def fit_sfm(groups: list[TrialGroup], dof: int, bias: bool,
     try:
         est.fit(Z, known_loads=loads, magnitudes=magnitudes)
     except CalibrationError as exc:
-        raise CLIError(str(exc)) from exc
+        hint = ("" if bias else " (with --no-bias the readings must already be bias-free; "
+                "the default --bias estimates the bias)")
+        raise CLIError(f"{exc}{hint}") from exc
     if loads is None:
         notes.append("no known loads: the result is a 3-DOF calibration in an ARBITRARY frame "
                      "(a rotation or mirror away from the sensor frame) with the proof-mass "

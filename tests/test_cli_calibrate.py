@@ -1,0 +1,243 @@
+"""``sfm-calibrate`` on real recorded datasets (PumaWrist-v0, scripted calibrate operator).
+
+Three short datasets (800 steps = 16 s each) with the proof mass at the moment arms
+(0, 0, 0.1), (0.06, 0, 0.1) and (0, 0.06, 0.1) m. The operator sweeps faster than its default
+(``sweep_time=12 s``, ``spin_speed=2 rad/s``) so that 16 s cover part of the sphere (direction
+coverage 0.166 of the sphere's 0.333); the faster spin adds centripetal forces at the side arms
+(true |f| std 0.025 N against 0.003 N on the axis). Known loads are 5-sample averages of the
+recording at the six samples nearest to ±x, ±y, ±z, with the true force as the known force.
+
+Errors are recomputed here from the saved JSON file against the recorded true wrench (not taken
+from the report). Figures measured when the tests were written (seed 0): sfm 3-DOF frame-free
+0.014 N; sfm 3-DOF with known loads ≤ 0.020 N per axis; sfm 6-DOF ≤ 0.054 N and ≤ 0.044 N·m;
+ls 6-DOF exact reference ≤ 0.018 N and ≤ 0.0019 N·m; ls with 1° and +1 % reference errors
+≤ 0.081 N, mean magnitude error +0.107 N.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from calibration import Calibration
+from sfm_cli.calibrate import main, save_known_loads
+from sfm_envs.operators import CalibrateOperator
+from sfm_envs.recording import calibration_trials, record
+from sfm_envs.teleop.base import ScriptedDevice
+
+ARMS = ([0.0, 0.0, 0.1], [0.06, 0.0, 0.1], [0.0, 0.06, 0.1])
+IDS = tuple(f"cli/arm{k}-v0" for k in range(3))
+STEPS = 800
+
+
+def _fast_sweep(env):  # noqa: ANN001, ANN202 - a record() device factory
+    return ScriptedDevice(env, operator=CalibrateOperator(env, seed=0, sweep_time=12.0,
+                                                          spin_speed=2.0))
+
+
+def _known_loads(trial) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
+    """Static-hold stand-ins: 5-sample averages near the six axis directions."""
+    f = trial.wrench[:, :3]
+    u = f / np.linalg.norm(f, axis=1, keepdims=True)
+    Z, F = [], []
+    for d in np.vstack([np.eye(3), -np.eye(3)]):
+        j = int(np.argmax(u @ d))
+        sl = slice(max(0, j - 2), j + 3)
+        Z.append(trial.Z[sl].mean(axis=0))
+        F.append(trial.wrench[sl, :3].mean(axis=0))
+    return np.array(Z), np.array(F)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory: pytest.TempPathFactory) -> SimpleNamespace:
+    """The three recorded datasets, their trials and known-load files."""
+    root = tmp_path_factory.mktemp("cli_calibrate")
+    path = root / "datasets"
+    for dataset_id, arm in zip(IDS, ARMS, strict=True):
+        record("sfm_envs/PumaWrist-v0", dataset_id, task="calibrate", device=_fast_sweep,
+               data_path=path, env_kwargs={"payload_offset": arm}, max_episode_steps=STEPS,
+               progress=False)
+    trials = [calibration_trials(i, data_path=path)[0] for i in IDS]
+    loads = [_known_loads(t) for t in trials]
+    Z = np.vstack([z for z, _ in loads])
+    F = np.vstack([f for _, f in loads])
+    A = np.repeat(np.array(ARMS), 6, axis=0)
+    known3 = save_known_loads(root / "known3.npz", loads[0][0], loads[0][1])
+    known6 = save_known_loads(root / "known6.npz", Z, F, A)
+    return SimpleNamespace(root=root, path=str(path), trials=trials, known3=known3,
+                           known6=known6)
+
+
+def _run(data: SimpleNamespace, *args: str) -> int:
+    return main([*args, "--data-path", data.path])
+
+
+def _errors(cal_path: Path, trials: list) -> np.ndarray:
+    cal = Calibration.load(cal_path)
+    Z = np.vstack([t.Z for t in trials])
+    W = np.vstack([t.wrench for t in trials])[:, : cal.n_outputs]
+    return np.sqrt(np.mean((cal.apply(Z) - W) ** 2, axis=0))
+
+
+# -- shape from motion ---------------------------------------------------------------------------
+def test_sfm_3dof_without_known_loads_is_arbitrary_frame(data, tmp_path, capsys) -> None:
+    out, rep = tmp_path / "w.json", tmp_path / "r.json"
+    assert _run(data, IDS[0], "--method", "sfm", "-o", str(out), "--json-report", str(rep)) == 0
+    text = capsys.readouterr().out
+    assert "ARBITRARY frame" in text and "frame-free force RMSE" in text
+    assert "gap σ3/σ4" in text and "direction coverage" in text
+    cal = Calibration.load(out)
+    assert cal.frame == "arbitrary" and cal.units == ("unit",) * 3
+    report = json.loads(rep.read_text())
+    assert report["dof"] == 3 and report["frame"] == "arbitrary"
+    trial = report["diagnostics"]["trials"][0]
+    assert trial["gap"] > 100  # measured 386: a clear rank-3 load subspace
+    assert len(trial["singular_values_rel"]) == 5 and trial["singular_values_rel"][0] == 1.0
+    # independent check: best similarity of the unit-frame forces to the true ones
+    from calibration.metrics import frame_free_rmse
+
+    t = data.trials[0]
+    ff = frame_free_rmse(cal.apply(t.Z), t.wrench[:, :3])
+    assert ff == pytest.approx(report["ground_truth"]["frame_free_rmse"], rel=1e-9)
+    assert ff < 0.05  # measured 0.014 N (0.014 % of the 100 N full scale)
+
+
+def test_sfm_3dof_with_known_loads(data, tmp_path) -> None:
+    out = tmp_path / "w.json"
+    assert _run(data, IDS[0], "--method", "sfm", "--known-loads", str(data.known3),
+                "-o", str(out)) == 0
+    cal = Calibration.load(out)
+    assert cal.frame == "sensor" and cal.axes == ("fx", "fy", "fz")
+    err = _errors(out, data.trials[:1])
+    assert err.max() < 0.06, err  # measured <= 0.020 N
+
+
+def test_sfm_6dof_from_three_arms(data, tmp_path, capsys) -> None:
+    out, rep = tmp_path / "w6.json", tmp_path / "r6.json"
+    assert _run(data, *IDS, "--method", "sfm", "--known-loads", str(data.known6), "-o", str(out),
+                "--json-report", str(rep)) == 0
+    text = capsys.readouterr().out
+    assert "6-DOF" in text and "moment-arm condition" in text and "% of FS" in text
+    cal = Calibration.load(out)
+    assert cal.axes == ("fx", "fy", "fz", "tx", "ty", "tz") and cal.frame == "sensor"
+    err = _errors(out, data.trials)
+    torque_rms = np.sqrt(np.mean(np.vstack([t.wrench for t in data.trials])[:, 3:] ** 2))
+    assert err[:3].max() < 0.15, err  # measured <= 0.054 N
+    assert err[3:].max() < 0.10, err  # measured <= 0.044 N·m (torque signal rms ~0.47 N·m)
+    assert err[3:].max() < 0.25 * torque_rms
+    report = json.loads(rep.read_text())
+    assert report["diagnostics"]["known_loads_per_trial"] == [6, 6, 6]
+    np.testing.assert_allclose(report["ground_truth"]["rmse"], err, rtol=1e-9)
+
+
+def test_sfm_6dof_needs_known_loads_with_arms(data, capsys) -> None:
+    assert _run(data, *IDS, "--method", "sfm") == 2
+    assert "needs known loads" in capsys.readouterr().err
+    assert _run(data, *IDS, "--method", "sfm", "--known-loads", str(data.known3)) == 2
+    assert "moment arm of every known load" in capsys.readouterr().err
+
+
+def test_sfm_too_few_or_mixed_arms(data, capsys) -> None:
+    assert _run(data, IDS[0], "--method", "sfm", "--dof", "6") == 2
+    assert "too few trials" in capsys.readouterr().err
+    # two arms: neither one 3-D load subspace nor enough for 6-DOF
+    assert _run(data, IDS[0], IDS[1], "--method", "sfm") == 2
+    err = capsys.readouterr().err
+    assert "2 distinct moment arms" in err and err.count("\n") == 1
+
+
+# -- least squares -------------------------------------------------------------------------------
+def test_ls_6dof_exact_and_perturbed_reference(data, tmp_path, capsys) -> None:
+    exact, noisy = tmp_path / "ls.json", tmp_path / "ls_noisy.json"
+    rep = tmp_path / "r.json"
+    assert _run(data, *IDS, "--method", "ls", "-o", str(exact)) == 0
+    assert "6-DOF" in capsys.readouterr().out
+    e_exact = _errors(exact, data.trials)
+    assert e_exact[:3].max() < 0.05 and e_exact[3:].max() < 0.006, e_exact  # 0.018 N, 0.0019 N·m
+    assert _run(data, *IDS, "--method", "ls", "--reference-error-deg", "1", "--mass-error",
+                "0.01", "--seed", "3", "-o", str(noisy), "--json-report", str(rep)) == 0
+    e_noisy = _errors(noisy, data.trials)
+    assert np.all(e_noisy > e_exact), (e_noisy, e_exact)
+    report = json.loads(rep.read_text())
+    # a +1 % mass error on a 10.8 N load shows as a ~+0.108 N mean magnitude error
+    assert 0.07 < report["ground_truth"]["force_magnitude_error_mean"] < 0.14
+    assert report["diagnostics"]["torque_excitation"] > 0.05  # measured 0.145 N·m
+
+
+def test_ls_one_arm_is_3dof(data, tmp_path) -> None:
+    rep = tmp_path / "r.json"
+    assert _run(data, IDS[0], "--method", "ls", "--json-report", str(rep)) == 0
+    report = json.loads(rep.read_text())
+    assert report["dof"] == 3 and report["axes"] == ["fx", "fy", "fz"]
+    assert report["diagnostics"]["torque_excitation"] < 1e-3  # measured 1.2e-6 N·m
+    assert max(report["ground_truth"]["rmse"]) < 0.05  # measured 0.015 N
+    assert _run(data, IDS[0], "--method", "ls", "--dof", "6") == 2
+
+
+# -- files and bad input -------------------------------------------------------------------------
+def test_overwrite_guard(data, tmp_path, capsys) -> None:
+    out = tmp_path / "w.json"
+    out.write_text("keep me")
+    assert _run(data, IDS[0], "--method", "ls", "-o", str(out)) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert out.read_text() == "keep me"
+    assert _run(data, IDS[0], "--method", "ls", "-o", str(out), "--overwrite") == 0
+    assert Calibration.load(out).n_outputs == 3
+
+
+def _one_line_error(capsys: pytest.CaptureFixture, needle: str) -> None:
+    err = capsys.readouterr().err
+    assert err.startswith("sfm-calibrate: error:") and err.count("\n") == 1, err
+    assert "Traceback" not in err and needle in err, err
+
+
+def test_bad_input_exit_2(data, tmp_path, capsys, monkeypatch) -> None:
+    assert _run(data, "cli/missing-v0", "--method", "sfm") == 2
+    _one_line_error(capsys, "not found")
+    assert _run(data, "not an id", "--method", "sfm") == 2
+    _one_line_error(capsys, "malformed")
+    assert _run(data, IDS[0], "--method", "sfm", "--known-loads", str(tmp_path / "no.npz")) == 2
+    _one_line_error(capsys, "does not exist")
+    bad = tmp_path / "bad.npz"
+    Zk, Fk = _known_loads(data.trials[0])
+    Fk[2, 1] = np.nan
+    save_known_loads(bad, Zk, Fk)
+    assert _run(data, IDS[0], "--method", "sfm", "--known-loads", str(bad)) == 2
+    _one_line_error(capsys, "NaN")
+    wrong = save_known_loads(tmp_path / "wrong.npz", Zk[:, :5], Fk)
+    assert _run(data, IDS[0], "--method", "sfm", "--known-loads", str(wrong)) == 2
+    _one_line_error(capsys, "expected (k, 8)")
+    # a NaN in the recorded gauges
+    import sfm_envs.recording as recording  # the CLI imports its loader from here, lazily
+
+    original = recording.calibration_trials
+
+    def with_nan(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        trials = original(*args, **kwargs)
+        trials[0].Z[10, 3] = np.nan
+        return trials
+
+    monkeypatch.setattr(recording, "calibration_trials", with_nan)
+    assert _run(data, IDS[0], "--method", "ls") == 2
+    _one_line_error(capsys, "NaN")
+
+
+def test_dataset_without_gauges(tmp_path, capsys) -> None:
+    path = tmp_path / "datasets"
+    record("sfm_envs/Wander-v0", "cli/wander-v0", max_episode_steps=5, data_path=path,
+           progress=False)
+    capsys.readouterr()
+    assert main(["cli/wander-v0", "--method", "sfm", "--data-path", str(path)]) == 2
+    _one_line_error(capsys, "no 'gauges' observations")
+
+
+def test_help_documents_known_loads_format(capsys) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out
+    assert "Z    (k, p)" in text and "F    (k, 3)" in text and "arm  (k, 3)" in text
