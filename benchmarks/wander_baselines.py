@@ -106,6 +106,16 @@ def main() -> None:
         print(f"{label:<42} {fmt.format(sums['teacher'][key]):>10} "
               f"{fmt.format(sums['naive'][key]):>10}")
     print()
+    edges = [0, 2, 5, 10, 20, 60, 120, np.inf]
+    labels = [f"{a:g}-{b:g} s" if np.isfinite(b) else f">{a:g} s" for a, b in
+              zip(edges[:-1], edges[1:], strict=True)]
+    print("distribution of jam durations (escaped and, censored at the end, unescaped): count")
+    print(f"{'duration':<12} {'teacher':>10} {'naive':>10}")
+    durations = {k: np.concatenate([m.jam_durations for m in v]) for k, v in results.items()}
+    counts = {k: np.histogram(d, bins=edges)[0] for k, d in durations.items()}
+    for i, label in enumerate(labels):
+        print(f"{label:<12} {counts['teacher'][i]:>10d} {counts['naive'][i]:>10d}")
+    print()
     print("where the jams started (feature of the nearest wall within 0.5 m; '(end)': beyond the "
           "end of a thin wall): count / total s stuck")
     kinds = sorted({k for v in places.values() for k, _ in v})
