@@ -1420,8 +1420,8 @@ def replay_main(argv: Sequence[str] | None = None) -> int:
         print(f"sfm-replay: error: {exc}", file=sys.stderr)
         return 2
     print(report.describe(), flush=True)
-    if report.render_mode is None and not report.exact:
-        print("sfm-replay: DIRECT replay was not exact", file=sys.stderr)
+    if not report.exact:
+        print("sfm-replay: the replay did not reproduce the recording exactly", file=sys.stderr)
         return 1
     return 0
 
