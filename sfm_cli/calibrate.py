@@ -10,7 +10,9 @@
 Every episode of every dataset is a trial. Trials are grouped by the moment arm of their proof
 mass (``payload_offset``, sensor frame) and its mass; with at least three distinct arms whose end
 points are not collinear the 6-DOF shape-from-motion fit of the paper (``fit_trials``) is used,
-with a single arm the 3-DOF force calibration of all samples stacked. ``--method ls`` is the
+with a single arm the 3-DOF force calibration of all samples stacked. The 6-DOF moment arm of a
+trial is the centre of mass of the whole load, proof mass plus the tool side (PumaWrist-v0: its
+0.1 kg adapter; ``--tool-mass``/``--tool-com``), since the sensor carries both. ``--method ls`` is the
 least-squares baseline against the dataset's recorded true wrench (optionally perturbed like a
 real reference: an orientation error per sample and a mass error).
 
@@ -59,9 +61,10 @@ KNOWN_LOADS_HELP = """\
 known-loads file (numpy .npz, e.g. np.savez(path, Z=..., F=..., arm=...)):
   Z    (k, p)  raw gauge counts of k static known loads (e.g. each averaged over a hold)
   F    (k, 3)  the known forces, newtons, in the sensor frame
-  arm  (k, 3)  optional: the moment arm (m, sensor frame) at which each force acts; it assigns
-               each load to the trial group with that arm (within 1 mm). Required for 6-DOF,
-               where every arm group needs >= 3 non-coplanar loads of its own.
+  arm  (k, 3)  optional: the moment arm (m, sensor frame) at which each force acts, i.e. the
+               proof mass's payload_offset (or the load's centre of mass); it assigns each
+               load to the trial group with that arm (within 1 mm). Required for 6-DOF, where
+               every arm group needs >= 3 non-coplanar loads of its own.
 Without known loads, --method sfm gives a 3-DOF calibration in an arbitrary frame with the
 proof-mass magnitude as unit (errors are then reported frame-free).
 """
@@ -74,13 +77,21 @@ class CLIError(ValueError):
 # -- inputs --------------------------------------------------------------------------------------
 @dataclass
 class TrialGroup:
-    """The episodes recorded with one proof mass at one moment arm, stacked."""
+    """The episodes recorded with one proof mass at one moment arm, stacked.
+
+    ``arm``/``mass``: the proof mass's position (``payload_offset``, m, sensor frame) and mass
+    (kg) as recorded. ``load_arm``/``load_mass``: the whole load the sensor carries, proof mass
+    plus the tool side (adapter, plate): its centre of mass and mass. The torque of the load is
+    ``load_arm × f``, so ``load_arm`` is the moment arm of the 6-DOF fit.
+    """
 
     arm: np.ndarray | None
     mass: float | None
     Z: np.ndarray
     wrench: np.ndarray | None
     sources: list[str] = field(default_factory=list)
+    load_arm: np.ndarray | None = None
+    load_mass: float | None = None
 
     @property
     def n(self) -> int:
@@ -88,10 +99,18 @@ class TrialGroup:
         return int(self.Z.shape[0])
 
     def describe(self) -> str:
-        """``arm (x, y, z) m, mass m kg`` for the report."""
-        arm = "unknown" if self.arm is None else "(" + ", ".join(f"{v:g}" for v in self.arm) + ")"
+        """``arm (x, y, z) m, mass m kg`` (proof mass) for the report."""
         mass = "unknown" if self.mass is None else f"{self.mass:g} kg"
-        return f"arm {arm} m, mass {mass}"
+        return f"arm {_vec(self.arm)} m, mass {mass}"
+
+    def describe_load(self) -> str:
+        """The whole load's centre of mass and mass, for the report."""
+        mass = "unknown" if self.load_mass is None else f"{self.load_mass:.4g} kg"
+        return f"load centre of mass {_vec(self.load_arm, '.4g')} m, {mass}"
+
+
+def _vec(v: np.ndarray | None, spec: str = "g") -> str:
+    return "unknown" if v is None else "(" + ", ".join(format(float(x), spec) for x in v) + ")"
 
 
 @dataclass
@@ -104,6 +123,8 @@ class SensorInfo:
     force_range: float | None = None
     torque_range: float | None = None
     adc_limit: float | None = None
+    tool_mass: float = 0.0
+    tool_com: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 def save_known_loads(path: str | Path, Z: np.ndarray, F: np.ndarray,
@@ -160,8 +181,11 @@ def _sensor_info(ds: Any, trial: Any) -> SensorInfo:
     kwargs = dict(trial.env_kwargs.get("sensor_kwargs") or {})
     info = SensorInfo(env_id, trial.sensor_seed, kwargs)
     if env_id == "sfm_envs/PumaWrist-v0":
+        from sfm_envs.assets.make_puma_urdf import ADAPTER_COM, ADAPTER_MASS
         from sfm_envs.sensors import StrainGaugeSensor  # pure numpy
 
+        # the tool side the sensor carries besides the proof mass (adapter and end plate)
+        info.tool_mass, info.tool_com = float(ADAPTER_MASS), np.asarray(ADAPTER_COM, float)
         try:
             sensor = StrainGaugeSensor(seed=int(trial.sensor_seed or 0), **kwargs)
         except (TypeError, ValueError):
@@ -172,10 +196,14 @@ def _sensor_info(ds: Any, trial: Any) -> SensorInfo:
     return info
 
 
-def load_groups(dataset_ids: Sequence[str], data_path: str | None, gauge_key: str
+def load_groups(dataset_ids: Sequence[str], data_path: str | None, gauge_key: str,
+                tool_mass: float | None = None, tool_com: Sequence[float] | None = None
                 ) -> tuple[list[TrialGroup], SensorInfo, dict[str, Any]]:
     """Every episode of every dataset, grouped by (moment arm, mass); plus sensor information
-    and a summary (episodes and samples per dataset, saturated samples dropped)."""
+    and a summary (episodes and samples per dataset, saturated samples dropped).
+
+    ``tool_mass`` (kg) and ``tool_com`` (3,) m: the tool side besides the proof mass; default
+    from the environment's model (PumaWrist-v0: its adapter), else none."""
     from sfm_envs.recording import calibration_trials, load_dataset
 
     if len(set(dataset_ids)) != len(dataset_ids):
@@ -240,6 +268,17 @@ def load_groups(dataset_ids: Sequence[str], data_path: str | None, gauge_key: st
         summary["datasets"].append({"id": dataset_id, "episodes": len(trials), "samples": n_ds,
                                     "env_id": info.env_id})
     assert sensor is not None
+    if tool_mass is not None:
+        sensor.tool_mass = float(tool_mass)
+    if tool_com is not None:
+        sensor.tool_com = np.asarray(tool_com, dtype=float)
+    for g in groups.values():
+        if g.arm is None or g.mass is None:
+            g.load_arm, g.load_mass = g.arm, g.mass
+            continue
+        g.load_mass = g.mass + sensor.tool_mass
+        g.load_arm = ((g.mass * g.arm + sensor.tool_mass * sensor.tool_com) / g.load_mass
+                      if g.load_mass > 0 else g.arm)
     return list(groups.values()), sensor, summary
 
 
@@ -359,6 +398,14 @@ def _sfm_trial_diag(d: dict) -> dict[str, Any]:
     }
 
 
+def _at_arm(arm: np.ndarray, g: TrialGroup) -> np.ndarray:
+    """Which known loads act at the group's arm: its proof-mass position or load centre."""
+    hit = np.linalg.norm(arm - g.arm, axis=1) < ARM_TOLERANCE
+    if g.load_arm is not None:
+        hit |= np.linalg.norm(arm - g.load_arm, axis=1) < ARM_TOLERANCE
+    return hit
+
+
 def _assign_known_loads(groups: Sequence[TrialGroup], Zk: np.ndarray, Fk: np.ndarray,
                         arm: np.ndarray | None) -> list[tuple[np.ndarray, np.ndarray]]:
     if arm is None:
@@ -368,7 +415,7 @@ def _assign_known_loads(groups: Sequence[TrialGroup], Zk: np.ndarray, Fk: np.nda
     used = np.zeros(len(Fk), dtype=bool)
     for g in groups:
         assert g.arm is not None
-        mine = np.linalg.norm(arm - g.arm, axis=1) < ARM_TOLERANCE
+        mine = _at_arm(arm, g)
         used |= mine
         out.append((Zk[mine], Fk[mine]))
     if not used.all():
@@ -394,7 +441,7 @@ def fit_sfm(groups: list[TrialGroup], dof: int, bias: bool,
         loads = _assign_known_loads(groups, Zk, Fk, arm)
         names = "; ".join(f"trial {k} = {g.describe()}" for k, g in enumerate(groups))
         try:
-            est.fit_trials([g.Z for g in groups], [g.arm for g in groups], loads)
+            est.fit_trials([g.Z for g in groups], [g.load_arm for g in groups], loads)
         except CalibrationError as exc:
             hint = "" if bias else "; with --no-bias the readings must already be bias-free"
             raise CLIError(f"{exc} ({names}{hint})") from exc
@@ -408,20 +455,20 @@ def fit_sfm(groups: list[TrialGroup], dof: int, bias: bool,
         return est.calibration_, report, notes
     Z = np.vstack([g.Z for g in groups])
     magnitudes = None
-    masses = {g.mass for g in groups}
+    masses = {g.load_mass for g in groups}
     if len(masses) > 1:
         if None in masses:
             raise CLIError("some trials have no recorded payload mass and others do; the "
                            "unit-magnitude fit needs one proof mass (or all masses known).")
         ref = max(m for m in masses if m is not None)
-        magnitudes = np.concatenate([np.full(g.n, g.mass / ref) for g in groups])
-        notes.append(f"payload masses differ ({sorted(masses)} kg): relative magnitudes "
-                     "mass / max mass enter the fit")
+        magnitudes = np.concatenate([np.full(g.n, g.load_mass / ref) for g in groups])
+        notes.append(f"load masses differ ({sorted(masses)} kg with the tool): relative "
+                     "magnitudes mass / max mass enter the fit")
     loads = None
     if known is not None:
         Zk, Fk, arm = known
         if arm is not None and groups[0].arm is not None:
-            off = np.linalg.norm(arm - groups[0].arm, axis=1) >= ARM_TOLERANCE
+            off = ~_at_arm(arm, groups[0])
             if off.any():
                 raise CLIError(
                     f"known load(s) {np.flatnonzero(off)[:5].tolist()} act at arm(s) "
@@ -471,8 +518,9 @@ def fit_ls(groups: list[TrialGroup], dof: str, bias: bool, error_deg: float,
             )
     notes: list[str] = []
     if error_deg or mass_error:
-        has_arms = all(g.arm is not None for g in groups)
-        arms = np.vstack([np.tile(g.arm, (g.n, 1)) for g in groups]) if has_arms else None
+        has_arms = all(g.load_arm is not None for g in groups)
+        arms = (np.vstack([np.tile(g.load_arm, (g.n, 1)) for g in groups]) if has_arms
+                else None)
         ref = perturb_reference(W, arms, error_deg, mass_error, np.random.default_rng(seed))
         err = np.sqrt(np.mean((ref - W) ** 2, axis=0))
         notes.append(f"reference perturbed: {error_deg:g} deg orientation error per sample, "
@@ -545,7 +593,10 @@ def format_report(rep: dict[str, Any]) -> str:
     lines.append(f"  trials by moment arm ({len(rep['groups'])}):")
     for k, g in enumerate(rep["groups"]):
         lines.append(f"    [{k}] {g['describe']}: {g['samples']} samples from "
-                     f"{g['episodes']} episode(s)")
+                     f"{g['episodes']} episode(s); {g['describe_load']}")
+    lines.append(f"  tool side besides the proof mass: {rep['tool']['mass']:g} kg at "
+                 f"{_vec(rep['tool']['com'])} m" + (" (from the environment's model)"
+                                                   if rep['tool']['from_env'] else ""))
     diag = rep["diagnostics"]
     lines.append("diagnostics:")
     if rep["method"] == "sfm":
@@ -648,6 +699,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mass-error", type=float, default=0.0, metavar="FRAC",
                    help="ls: scale the reference by 1 + FRAC (mass error)")
     p.add_argument("--seed", type=int, default=0, help="seed of the reference perturbation")
+    p.add_argument("--tool-mass", type=float, default=None, metavar="KG",
+                   help="mass of the tool side besides the proof mass (adapter, plate); default "
+                        "from the environment's model (PumaWrist-v0: 0.1 kg), else 0")
+    p.add_argument("--tool-com", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                   help="its centre of mass, m, sensor frame (PumaWrist-v0: 0 0 0.03); the "
+                        "6-DOF moment arm of a trial is the centre of mass of tool + proof mass")
     p.add_argument("--min-torque-excitation", type=float, default=MIN_TORQUE_EXCITATION,
                    metavar="NM", help="ls: torque rms (N·m) not explained by force above which "
                                       f"torques are fitted (default {MIN_TORQUE_EXCITATION})")
@@ -671,7 +728,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     json_out = _check_output(args.json_report, args.overwrite, "JSON report")
     if out is not None and json_out is not None and out.resolve() == json_out.resolve():
         raise CLIError("--output and --json-report name the same file.")
-    groups, sensor, summary = load_groups(args.dataset_ids, args.data_path, args.gauge_key)
+    if args.tool_mass is not None and not (np.isfinite(args.tool_mass) and args.tool_mass >= 0):
+        raise CLIError(f"--tool-mass {args.tool_mass} must be a finite mass >= 0 (kg).")
+    if args.tool_com is not None and not np.all(np.isfinite(args.tool_com)):
+        raise CLIError("--tool-com must be 3 finite numbers (m, sensor frame).")
+    groups, sensor, summary = load_groups(args.dataset_ids, args.data_path, args.gauge_key,
+                                          args.tool_mass, args.tool_com)
     p = groups[0].Z.shape[1]
     known = load_known_loads(args.known_loads, p) if args.known_loads else None
     with warnings.catch_warnings(record=True) as caught:
@@ -716,9 +778,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "bias": bool(args.bias), "dof": dof, "axes": list(cal.axes), "units": list(cal.units),
         "frame": cal.frame, "datasets": summary["datasets"],
         "saturated_dropped": summary["saturated_dropped"],
-        "groups": [{"describe": g.describe(),
+        "groups": [{"describe": g.describe(), "describe_load": g.describe_load(),
                     "arm": None if g.arm is None else g.arm.tolist(), "mass": g.mass,
+                    "load_arm": None if g.load_arm is None else g.load_arm.tolist(),
+                    "load_mass": g.load_mass,
                     "samples": g.n, "episodes": len(g.sources)} for g in groups],
+        "tool": {"mass": sensor.tool_mass, "com": sensor.tool_com.tolist(),
+                 "from_env": args.tool_mass is None and args.tool_com is None},
         "diagnostics": diag, "notes": notes,
         "min_torque_excitation": args.min_torque_excitation,
         "ground_truth": ground_truth_errors(cal, groups, sensor),

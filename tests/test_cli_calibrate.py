@@ -9,7 +9,9 @@ recording at the six samples nearest to ±x, ±y, ±z, with the true force as th
 
 Errors are recomputed here from the saved JSON file against the recorded true wrench (not taken
 from the report). Figures measured when the tests were written (seed 0): sfm 3-DOF frame-free
-0.014 N; sfm 3-DOF with known loads ≤ 0.020 N per axis; sfm 6-DOF ≤ 0.054 N and ≤ 0.044 N·m;
+0.014 N; sfm 3-DOF with known loads ≤ 0.020 N per axis; sfm 6-DOF ≤ 0.054 N and ≤ 0.0050 N·m
+(0.044 N·m when the 0.1 kg tool adapter is ignored, ``--tool-mass 0``: the moment arm of a trial
+is the centre of mass of adapter and proof mass, not the proof mass's position);
 ls 6-DOF exact reference ≤ 0.018 N and ≤ 0.0019 N·m; ls with 1° and +1 % reference errors
 ≤ 0.081 N, mean magnitude error +0.107 N.
 """
@@ -127,11 +129,22 @@ def test_sfm_6dof_from_three_arms(data, tmp_path, capsys) -> None:
     err = _errors(out, data.trials)
     torque_rms = np.sqrt(np.mean(np.vstack([t.wrench for t in data.trials])[:, 3:] ** 2))
     assert err[:3].max() < 0.15, err  # measured <= 0.054 N
-    assert err[3:].max() < 0.10, err  # measured <= 0.044 N·m (torque signal rms ~0.47 N·m)
-    assert err[3:].max() < 0.25 * torque_rms
+    assert err[3:].max() < 0.015, err  # measured <= 0.0050 N·m (torque signal rms ~0.47 N·m)
+    assert err[3:].max() < 0.05 * torque_rms
     report = json.loads(rep.read_text())
     assert report["diagnostics"]["known_loads_per_trial"] == [6, 6, 6]
     np.testing.assert_allclose(report["ground_truth"]["rmse"], err, rtol=1e-9)
+    arms = [g["load_arm"] for g in report["groups"]]
+    np.testing.assert_allclose(arms[1], [0.06 / 1.1, 0.0, (0.1 + 0.003) / 1.1], rtol=1e-12)
+
+
+def test_sfm_6dof_torque_needs_the_tool_side(data, tmp_path) -> None:
+    """Ignoring the adapter (arms = proof-mass positions) scales the torque rows wrongly."""
+    out = tmp_path / "w6_no_tool.json"
+    assert _run(data, *IDS, "--method", "sfm", "--known-loads", str(data.known6), "-o", str(out),
+                "--tool-mass", "0") == 0
+    err = _errors(out, data.trials)
+    assert err[3:].max() > 0.02, err  # measured 0.044 N·m, against 0.0050 with the adapter
 
 
 def test_sfm_6dof_needs_known_loads_with_arms(data, capsys) -> None:
