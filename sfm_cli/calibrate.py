@@ -12,9 +12,9 @@ mass (``payload_offset``, sensor frame) and its mass; with at least three distin
 points are not collinear the 6-DOF shape-from-motion fit of the paper (``fit_trials``) is used,
 with a single arm the 3-DOF force calibration of all samples stacked. The 6-DOF moment arm of a
 trial is the centre of mass of the whole load, proof mass plus the tool side (PumaWrist-v0: its
-0.1 kg adapter; ``--tool-mass``/``--tool-com``), since the sensor carries both. ``--method ls`` is the
-least-squares baseline against the dataset's recorded true wrench (optionally perturbed like a
-real reference: an orientation error per sample and a mass error).
+0.1 kg adapter; ``--tool-mass``/``--tool-com``), since the sensor carries both.
+``--method ls`` is the least-squares baseline against the dataset's recorded true wrench
+(optionally perturbed like a real reference: an orientation error per sample and a mass error).
 
 The report (stdout) gives the datasets, trials and samples, the diagnostics of the fit (relative
 singular values, the gap ``σ_3/σ_4``, direction coverage, conditioning) and, where the dataset
