@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import textwrap
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -664,11 +665,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog=PROG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        description="Calibrate a force/torque sensor from recorded Minari datasets (every "
-                    "episode is a trial; trials are grouped by the proof mass's moment arm: "
-                    ">= 3 non-collinear arms give 6-DOF, one arm 3-DOF force). Reports the "
-                    "diagnostics and, where the dataset holds the true wrench, the errors "
-                    "against it.",
+        description=textwrap.fill(
+            "Calibrate a force/torque sensor from recorded Minari datasets (every episode is a "
+            "trial; trials are grouped by the proof mass's moment arm: >= 3 non-collinear arms "
+            "give 6-DOF, one arm 3-DOF force). Reports the diagnostics and, where the dataset "
+            "holds the true wrench, the errors against it. See docs/calibrate.md.", 79),
         epilog=KNOWN_LOADS_HELP,
     )
     p.add_argument("dataset_ids", nargs="+", metavar="DATASET_ID",

@@ -152,6 +152,9 @@ def test_sfm_6dof_needs_known_loads_with_arms(data, capsys) -> None:
     assert "needs known loads" in capsys.readouterr().err
     assert _run(data, *IDS, "--method", "sfm", "--known-loads", str(data.known3)) == 2
     assert "moment arm of every known load" in capsys.readouterr().err
+    # 3-DOF at arm 0 with loads taken at the other arms too
+    assert _run(data, IDS[0], "--method", "sfm", "--known-loads", str(data.known6)) == 2
+    assert "holds only at its own arm" in capsys.readouterr().err
 
 
 def test_sfm_too_few_or_mixed_arms(data, capsys) -> None:
