@@ -36,7 +36,18 @@ Friction (``friction`` kwarg, the pair's lateral friction coefficient; each dome
     small. Separate from friction, each sensor also carries its own dome's weight
     (``dome_mass`` g, 0.049 N by default) and inertia, which differ between the sensors and
     break the equal-magnitude relation by up to ``2 m_d g`` (10 % at 0.5 N with the defaults).
-    ``benchmarks/finger_friction.py`` measures both against ``friction``.
+    ``benchmarks/finger_press.py`` measures both against ``friction``. Measured with the default
+    operator (which lifts off between presses): the torque about sensor a's origin over
+    ``R |f|``, median/p95, is 0.008/0.027 at 0.5-5 N without friction (the dome weight's
+    moment), 0.014/0.053 at friction 0.5 and 1.0 (0.004/0.008 at 15-30 N); ``| |f_a| - |f_b| |``
+    median/p95 0.027/0.058 N at every friction, 1.1e-4/1.2e-3 N with the dome weights removed.
+    An operator whose press direction trembles by 0.005 rad (0.1 mm at the 2 cm lever) loads
+    static friction: the torque fraction at 0.5-5 N becomes 0.20/0.25 (friction 0.25),
+    0.27/0.45 (0.5), 0.30/0.72 (1.0), 0.06/0.15 at 5-15 N, and the collaborative calibration's
+    held-out RMSE of sensor a over 0.5-30 N grows from 0.060 N to 0.088, 0.102 and 0.113 N.
+    In a static press each sensor reads PyBullet's reported contact force (normal plus friction)
+    plus its dome's weight to ~1e-7 relative; while the domes slide (a wrist turning at 2 rad/s
+    under 10 N) the reading differs from the reported contact force by up to 0.23 %.
 
 Action (``Box(-1, 1, (7,), float32)``, clipped)
     ``[f, az, el, yaw_a, pitch_a, yaw_b, pitch_b]``: press force ``f * max_force`` N (> 0 push,

@@ -313,3 +313,53 @@ def test_operator_rejects_other_environments_and_bad_ranges():
             PressOperator(puma)
     finally:
         puma.close()
+
+
+@pytest.fixture(scope="module")
+def calibration_sessions():
+    """Gauges of a moving-wrist and a still-wrist session, and tare + known loads (exact)."""
+    env = gym.make(ENV_ID, coupling="dome")
+    try:
+        base = env.unwrapped
+
+        def gauges(steps: int, **kw) -> tuple[np.ndarray, np.ndarray]:
+            op = make_operator(env, "press", seed=3, **kw)
+            obs, _ = env.reset(seed=3)
+            za, zb = [], []
+            for _ in range(steps):
+                obs, *_ = env.step(op.predict(obs)[0])
+                za.append(obs["gauges_a"])
+                zb.append(obs["gauges_b"])
+            return np.array(za, float), np.array(zb, float)
+
+        moving, still = gauges(3000), gauges(3000, vary_wrists=False)
+        sa, sb = base.sensor_a, base.sensor_b
+        F = 10.0 * np.array([[0.4, -0.8, -0.45], [-0.35, -0.25, -0.9], [0.65, 0.4, -0.65]])
+        refs = {"known_loads": (sa.noise_free(np.c_[F, 0 * F]), F),
+                "tare": sa.noise_free(np.zeros(6)),
+                "known_loads_b": (sb.noise_free(np.c_[F, 0 * F]), F),
+                "tare_b": sb.noise_free(np.zeros(6))}
+        return moving, still, refs
+    finally:
+        env.close()
+
+
+def test_recorded_sessions_have_the_null_space_the_identifiability_analysis_predicts(
+        calibration_sessions):
+    """Equal magnitudes leave a 9-dim family (with bias) when the relative orientation is
+    constant, 1-dim when it varies; measured on PyBullet recordings with ``null_tol`` in the
+    singular-value gap (the calibrator's default, 50x the gauge noise, also counts weakly excited
+    directions: 7 and 9 here, 4 and 10 on the demo's longer sessions). Measured relative
+    singular values here: moving 4.6e-4 | 7.7e-3, still 2.8e-4 ... 2.7e-3 | 7.2e-2."""
+    from calibration import CollaborativeCalibrator
+
+    moving, still, refs = calibration_sessions
+    dims = {}
+    for name, (za, zb) in (("moving", moving), ("still", still)):
+        cc = CollaborativeCalibrator(null_tol=0.005).fit(za, zb, **refs)
+        dims[name] = cc.diagnostics_["null_space_dim"]
+        sv = np.sort(cc.diagnostics_["constraint_singular_values"])
+        k = dims[name]
+        assert sv[k] > 10 * sv[k - 1], sv[:12]  # a clear gap after the null directions
+        assert sv[k - 1] < 20 * sv[0]  # and the null directions are one cluster
+    assert dims == {"moving": 1, "still": 9}
