@@ -5,12 +5,13 @@ Three short datasets (800 steps = 16 s each) with the proof mass at the moment a
 (``sweep_time=12 s``, ``spin_speed=2 rad/s``) so that 16 s cover part of the sphere (direction
 coverage 0.166 of the sphere's 0.333); the faster spin adds centripetal forces at the side arms
 (true |f| std 0.025 N against 0.003 N on the axis). Known loads are 5-sample averages of the
-recording at the six samples nearest to ±x, ±y, ±z, with the true force as the known force.
+recording at the six samples nearest to ±x, ±y, ±z, with the true force perturbed like a real
+reference (rotated 0.3° about a random axis, scaled by 1.002) as the known force.
 
 Errors are recomputed here from the saved JSON file against the recorded true wrench (not taken
 from the report). Figures measured when the tests were written (seed 0): sfm 3-DOF frame-free
-0.014 N; sfm 3-DOF with known loads ≤ 0.020 N per axis; sfm 6-DOF ≤ 0.054 N and ≤ 0.0050 N·m
-(0.044 N·m when the 0.1 kg tool adapter is ignored, ``--tool-mass 0``: the moment arm of a trial
+0.014 N; sfm 3-DOF with known loads ≤ 0.030 N per axis; sfm 6-DOF ≤ 0.062 N and ≤ 0.0057 N·m
+(0.045 N·m when the 0.1 kg tool adapter is ignored, ``--tool-mass 0``: the moment arm of a trial
 is the centre of mass of adapter and proof mass, not the proof mass's position);
 ls 6-DOF exact reference ≤ 0.018 N and ≤ 0.0019 N·m; ls with 1° and +1 % reference errors
 ≤ 0.081 N, mean magnitude error +0.107 N.
@@ -26,7 +27,7 @@ import numpy as np
 import pytest
 
 from calibration import Calibration
-from sfm_cli.calibrate import main, save_known_loads
+from sfm_cli.calibrate import main, perturb_reference, save_known_loads
 from sfm_envs.operators import CalibrateOperator
 from sfm_envs.recording import calibration_trials, record
 from sfm_envs.teleop.base import ScriptedDevice
@@ -41,8 +42,9 @@ def _fast_sweep(env):  # noqa: ANN001, ANN202 - a record() device factory
                                                           spin_speed=2.0))
 
 
-def _known_loads(trial) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
-    """Static-hold stand-ins: 5-sample averages near the six axis directions."""
+def _known_loads(trial, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
+    """Static-hold stand-ins: 5-sample averages near the six axis directions, their forces
+    perturbed like a real reference (0.3° about a random axis each, +0.2 % scale)."""
     f = trial.wrench[:, :3]
     u = f / np.linalg.norm(f, axis=1, keepdims=True)
     Z, F = [], []
@@ -51,7 +53,10 @@ def _known_loads(trial) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
         sl = slice(max(0, j - 2), j + 3)
         Z.append(trial.Z[sl].mean(axis=0))
         F.append(trial.wrench[sl, :3].mean(axis=0))
-    return np.array(Z), np.array(F)
+    F = np.array(F)
+    rng = np.random.default_rng(seed)
+    return np.array(Z), 1.002 * perturb_reference(np.c_[F, np.zeros_like(F)], None, 0.3, 0.0,
+                                                  rng)[:, :3]
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +69,7 @@ def data(tmp_path_factory: pytest.TempPathFactory) -> SimpleNamespace:
                data_path=path, env_kwargs={"payload_offset": arm}, max_episode_steps=STEPS,
                progress=False)
     trials = [calibration_trials(i, data_path=path)[0] for i in IDS]
-    loads = [_known_loads(t) for t in trials]
+    loads = [_known_loads(t, seed=k) for k, t in enumerate(trials)]
     Z = np.vstack([z for z, _ in loads])
     F = np.vstack([f for _, f in loads])
     A = np.repeat(np.array(ARMS), 6, axis=0)
@@ -115,7 +120,7 @@ def test_sfm_3dof_with_known_loads(data, tmp_path) -> None:
     cal = Calibration.load(out)
     assert cal.frame == "sensor" and cal.axes == ("fx", "fy", "fz")
     err = _errors(out, data.trials[:1])
-    assert err.max() < 0.06, err  # measured <= 0.020 N
+    assert err.max() < 0.06, err  # measured <= 0.030 N
 
 
 def test_sfm_6dof_from_three_arms(data, tmp_path, capsys) -> None:
@@ -128,8 +133,8 @@ def test_sfm_6dof_from_three_arms(data, tmp_path, capsys) -> None:
     assert cal.axes == ("fx", "fy", "fz", "tx", "ty", "tz") and cal.frame == "sensor"
     err = _errors(out, data.trials)
     torque_rms = np.sqrt(np.mean(np.vstack([t.wrench for t in data.trials])[:, 3:] ** 2))
-    assert err[:3].max() < 0.15, err  # measured <= 0.054 N
-    assert err[3:].max() < 0.015, err  # measured <= 0.0050 N·m (torque signal rms ~0.47 N·m)
+    assert err[:3].max() < 0.15, err  # measured <= 0.062 N
+    assert err[3:].max() < 0.015, err  # measured <= 0.0057 N·m (torque signal rms ~0.47 N·m)
     assert err[3:].max() < 0.05 * torque_rms
     report = json.loads(rep.read_text())
     assert report["diagnostics"]["known_loads_per_trial"] == [6, 6, 6]
@@ -144,7 +149,7 @@ def test_sfm_6dof_torque_needs_the_tool_side(data, tmp_path) -> None:
     assert _run(data, *IDS, "--method", "sfm", "--known-loads", str(data.known6), "-o", str(out),
                 "--tool-mass", "0") == 0
     err = _errors(out, data.trials)
-    assert err[3:].max() > 0.02, err  # measured 0.044 N·m, against 0.0050 with the adapter
+    assert err[3:].max() > 0.02, err  # measured 0.045 N·m, against 0.0057 with the adapter
 
 
 def test_sfm_6dof_needs_known_loads_with_arms(data, capsys) -> None:
