@@ -1,7 +1,8 @@
 """``sfm_envs/FingerPress-v0``: two fingertip F/T sensors pressing on each other (paper sec. 5).
 
 Scene (:mod:`sfm_envs.robots.finger` for each finger's kinematics and frames)
-    Finger **a** (home: dome centre at ``(-R_a, 0, 0.25)`` m, pointing +x) and finger **b**
+    Finger **a** (home: dome centre at ``(-R_a, 0, 0.25)`` m, ``(0, 0, 0.25)`` in ujoint mode,
+    pointing +x) and finger **b**
     (pointing -x), each with 3 prismatic joints (world x, y, z) and a 2-joint remote-centre wrist
     (yaw, pitch about axes through the dome centre), a fixed F/T joint and a hemispherical dome
     whose centre is the sensor origin. Finger a's carriages are held at home by stiff velocity
@@ -16,8 +17,8 @@ Scene (:mod:`sfm_envs.robots.finger` for each finger's kinematics and frames)
     approaches at ``f / D_n``); across ``u`` a stiff PD (``K_t``, ``D_t``) keeps b's centre on the
     ray ``p_a + (R_a + R_b) u``, so the contact normal, and with no friction the contact force,
     lie along ``u``; gravity on its carriages is compensated. A negative ``f`` retracts b, held
-    off by a spring beyond ``RETRACT_GAP``. Soft dome contact (``contact_stiffness`` 3e4 N/m,
-    1 mm at 30 N).
+    off by a spring beyond ``RETRACT_GAP``. Soft dome contact (``contact_stiffness`` 3e4 N/m;
+    measured indentation 0.34 mm at 5 N, 2.0 mm at 30 N).
     ``"ujoint"``: the paper's experiment: the two sensor origins joined by a ball joint (a
     ``JOINT_POINT2POINT`` constraint at both dome centres, which coincide; dome-dome collision
     off), so each sensor's moment arm is constant (zero); ``f`` pushes (> 0) *and* pulls (< 0)
