@@ -1,22 +1,15 @@
 """``make demo``: the main end-to-end job, headless.
 
-Until the PUMA wrist-calibration demo lands, it prints the paper's Table 1 from the simulated
-strain-gauge sensor: shape-from-motion against least squares at 9.26 N and 25.24 N.
+The paper's experiment on the simulated PUMA 560: record the waving trials and static poses,
+calibrate the wrist sensor by shape from motion and by least squares, and print Table 1
+(:mod:`demos.calibrate_wrist`). Outputs go to ``out/wrist/``.
 """
 
 from __future__ import annotations
 
-import runpy
 import sys
-from pathlib import Path
 
-BENCHMARK = Path(__file__).resolve().parents[1] / "benchmarks" / "calibration_accuracy.py"
-
-
-def main() -> None:
-    sys.argv = [str(BENCHMARK), "--quick"]
-    runpy.run_path(str(BENCHMARK), run_name="__main__")
-
+from demos.calibrate_wrist import main
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main(sys.argv[1:]))

@@ -14,7 +14,7 @@ __all__ = ["StrainGaugeSensor", "ENV_IDS"]
 _ENVS = {
     "sfm_envs/PumaWrist-v0": (
         "sfm_envs.envs.puma_wrist:PumaWristEnv",
-        5000,
+        10000,  # 200 s at 50 Hz: one pole-to-pole sweep of the calibrate operator (180 s)
         {"task": "calibrate", "sensor_seed": 0, "control": "twist"},
     ),
     "sfm_envs/Wander-v0": (

@@ -178,13 +178,19 @@ class CalibrateOperator(ScriptedOperator):
     whole sphere. The command is ``qd = qd_plan + gain (q_plan - q_seen)``, mapped to a twist
     through the Jacobian when the environment is in twist control.
 
-    Measured with the defaults (one 90 s sweep, 1 kg proof mass, seed 0, noise on): every
-    direction of the sphere lies within 16.1 degrees of a visited gravity direction (mean 5.5);
-    the inertial force, ``|f_true - m g_s|``, is at most 0.042 N (0.39 % of the 10.8 N weight,
-    rms 0.014 N) with the mass on the tool axis at 0.1 m, 0.089 N (0.83 %, rms 0.039 N) at a
-    6 cm side arm and 0.107 N (0.99 %, rms 0.045 N) at a 7 cm side arm: it is mostly the
-    centripetal ``omega^2 r`` of the spin, so lower ``spin_speed`` (and a longer
-    ``sweep_time``) for longer arms. Inertial torque at most 0.004-0.007 N·m.
+    Default speed: picked from the accuracy-against-speed curve of ``demos/calibrate_wrist.py``
+    (7 cm side arm, 1 kg): the frame-free error of shape from motion is 0.0055 N at a peak spin
+    of 0.5 rad/s, 0.023 N at 1 rad/s and 0.063 N at 2 rad/s, because the constant-magnitude
+    assumption meets the wave's centripetal ``omega^2 r``; 0.5 rad/s with a 180 s sweep keeps
+    the spiral as dense as before. (With the inertial force compensated from the robot's motion,
+    ``ShapeFromMotionCalibrator.fit(..., magnitudes=...)``, 2 rad/s reaches 0.004 N.)
+
+    Measured with the defaults (one 180 s sweep, 1 kg proof mass, seed 0, noise on): every
+    direction of the sphere lies within 16.3 degrees of a visited gravity direction (mean 5.5);
+    the inertial force, ``|f_true - m g_s|``, is at most 0.021 N (0.19 % of the 10.8 N weight,
+    rms 0.007 N) with the mass on the tool axis at 0.1 m, 0.033 N (0.31 %, rms 0.012 N) at a
+    6 cm side arm and 0.034 N (0.32 %, rms 0.013 N) at a 7 cm side arm; inertial torque at most
+    0.002-0.003 N·m. (At the earlier 1 rad/s, 90 s: 0.39 %, 0.83 % and 0.99 %.)
     ``tests/envs/test_operators.py`` checks coverage < 20 degrees and force < 1 %.
     """
 
@@ -194,8 +200,8 @@ class CalibrateOperator(ScriptedOperator):
         self,
         env: gym.Env,
         seed: int | None = 0,
-        sweep_time: float = 90.0,
-        spin_speed: float = 1.0,
+        sweep_time: float = 180.0,
+        spin_speed: float = 0.5,
         spin_amplitude: float = 3.3,
         gain: float = 2.0,
         **kwargs: Any,
