@@ -48,6 +48,11 @@ from calibration.subspace import LoadSubspace
 __all__ = ["CollaborativeCalibrator"]
 
 D = 3  # force dimension
+#: A ratio of consecutive small singular values that separates the null space from weakly
+#: excited directions of the equal-magnitude system.
+NULL_GAP = 10.0
+#: Relative singular values below this are round-off (the system is solved through AᵀA).
+ROUNDOFF = 1e-7
 #: Singular-value gap below which a sensor's readings do not span three force directions.
 MIN_GAP = 5.0
 #: The relative orientation counts as constant when ``f_a ≈ -R f_b`` holds to this RMS fraction.
@@ -97,8 +102,10 @@ class CollaborativeCalibrator:
     method: ``"direct"`` (null space of the homogeneous constraint from one eigen-decomposition)
         or ``"alternating"`` (the paper's algorithm: hold one side fixed, solve the other by least
         squares, re-normalise, repeat).
-    null_tol: relative singular value below which a direction of the homogeneous system counts as
-        null. By default ``max(1e-8, 30 x`` the relative gauge noise of the data).
+    null_tol: relative singular value below which a direction of the homogeneous system may count
+        as null. By default ``max(1e-8, 50 x`` the relative gauge noise of the data). Below it, a
+        clear gap (a factor ``NULL_GAP``) separates the null space from merely weakly excited
+        directions (a press confined to a cone), which are then not counted.
     max_iter, tol: limits of the alternation.
     reweight: passes of Sampson reweighting after the first solution: each row of the constraint
         is divided by the standard deviation of its residual, which grows with the force
@@ -180,7 +187,7 @@ class CollaborativeCalibrator:
         sv, basis = _null_basis(A)
         noise_rel = max(a.relative_noise, b.relative_noise)
         tol = self.null_tol if self.null_tol is not None else max(1e-8, 50.0 * noise_rel)
-        null_dim = max(1, int(np.sum(sv < tol)))
+        null_dim = _null_dimension(sv, tol)
         self.diagnostics_ = {
             "null_space_dim": null_dim,
             "n_unknowns": n_unknowns,
@@ -441,6 +448,25 @@ class CollaborativeCalibrator:
         """Forces ``(F_a (n, 3), F_b (n, 3))``, each in the frame its calibration names."""
         check_fitted(self, "calibrations_")
         return self.calibrations_[0].apply(Z_a), self.calibrations_[1].apply(Z_b)
+
+
+def _null_dimension(sv: np.ndarray, tol: float) -> int:
+    """Dimension of the numerical null space from relative singular values ``sv`` (descending).
+
+    The candidates are the values below ``tol``; if a ratio of at least ``NULL_GAP`` separates
+    consecutive ones (or the largest candidate from the first value above ``tol``), the null
+    space ends at the largest such gap; otherwise every candidate counts.
+    """
+    # values at the round-off of the eigen-decomposition of AᵀA (~√eps) are equally null
+    ascending = np.maximum(np.sort(sv), ROUNDOFF)
+    k = int(np.sum(ascending < max(tol, ROUNDOFF * (1 + 1e-9))))
+    if k == 0:
+        return 1
+    upto = min(k + 1, ascending.size)
+    ratios = ascending[1:upto] / np.maximum(ascending[:upto - 1], 1e-300)
+    if ratios.size and ratios.max() >= NULL_GAP:
+        return int(np.argmax(ratios)) + 1
+    return k
 
 
 def _null_basis(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

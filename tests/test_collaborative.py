@@ -180,3 +180,15 @@ def test_bad_input() -> None:
         CollaborativeCalibrator(method="magic").fit(s["Za"], s["Zb"])
     with pytest.raises(NotFittedError):
         CollaborativeCalibrator().predict(s["Za"], s["Zb"])
+
+
+def test_weakly_excited_directions_are_not_counted_as_null() -> None:
+    from calibration.collaborative import _null_dimension
+
+    # the FingerPress session's smallest values: one null direction, then a cone's weak ones
+    sv = np.array([1.0, 0.3, 0.075, 0.056, 0.043, 0.029, 0.020, 5.9e-4])
+    assert _null_dimension(sv, tol=0.055) == 1
+    # no clear gap below the tolerance: every candidate counts
+    assert _null_dimension(np.array([1.0, 0.3, 0.04, 0.03, 0.02]), tol=0.055) == 3
+    # round-off zeros of different sizes are one null space
+    assert _null_dimension(np.array([1.0, 0.3, 1e-8, 3e-9, 0.0]), tol=3e-7) == 3
