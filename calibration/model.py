@@ -25,7 +25,7 @@ import numpy as np
 from calibration._validation import as_matrix
 from calibration.exceptions import CalibrationError, CalibrationFileError
 
-__all__ = ["Calibration", "FORMAT", "VERSION", "default_axes"]
+__all__ = ["Calibration", "FORMAT", "VERSION", "default_axes", "jsonable"]
 
 FORMAT = "sfm-toolkit/calibration"
 VERSION = 1
@@ -112,7 +112,7 @@ class Calibration:
             "axes": list(self.axes),
             "units": list(self.units),
             "frame": self.frame,
-            "metadata": _jsonable(self.metadata),
+            "metadata": jsonable(self.metadata),
         }
 
     def save(self, path: str | Path) -> Path:
@@ -172,15 +172,17 @@ class Calibration:
         return cls.from_dict(data, source=str(path))
 
 
-def _jsonable(obj: object) -> object:
+def jsonable(obj: object) -> object:
+    """``obj`` with numpy arrays and scalars turned into lists and Python numbers (recursively
+    through dicts, lists and tuples) and non-finite floats into strings, for ``json.dumps``."""
     if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
+        return jsonable(obj.tolist())
     if isinstance(obj, np.generic):
-        return obj.item()
+        return jsonable(obj.item())
     if isinstance(obj, float) and not np.isfinite(obj):
         return str(obj)
     return obj

@@ -38,6 +38,7 @@ import numpy as np
 
 from calibration import LeastSquaresCalibrator, ShapeFromMotionCalibrator
 from calibration.metrics import frame_free_rmse, percent_of_full_scale, table1
+from calibration.model import jsonable
 
 G = 9.81
 SMOOTH_WINDOW = 25  # samples (0.5 s at 50 Hz) averaged for the Table-1 "acc"
@@ -303,7 +304,7 @@ def run(cfg: Config, out: Path, quick: bool = False) -> dict[str, Any]:
     rng = np.random.default_rng(cfg.seed)
     offsets = np.radians(cfg.errors.joint_offset_deg) * rng.standard_normal(6)
     tm = cfg.times
-    report: dict[str, Any] = {"config": _jsonable(asdict(cfg))}
+    report: dict[str, Any] = {"config": jsonable(asdict(cfg))}
     say = _Printer()
 
     # 1. record the SfM trials and their holds
@@ -408,11 +409,11 @@ def run(cfg: Config, out: Path, quick: bool = False) -> dict[str, Any]:
         "rmse": {k: v.tolist() for k, v in rmse.items()},
         "rmse_pct_fs": {k: percent_of_full_scale(v, fs).tolist() for k, v in rmse.items()},
         "dynamics": dyn,
-        "sfm_diagnostics": _jsonable(sfm.diagnostics_),
+        "sfm_diagnostics": jsonable(sfm.diagnostics_),
         "files": {"calibration": str(cal_path), "plots": [str(p) for p in plots]},
         "seconds": time.perf_counter() - t_start,
     })
-    (out / "report.json").write_text(json.dumps(_jsonable(report), indent=2) + "\n")
+    (out / "report.json").write_text(json.dumps(jsonable(report), indent=2) + "\n")
     _summary(report, cfg)
     return report
 
@@ -531,18 +532,6 @@ class _Printer:
 
     def step(self, text: str) -> None:
         print(f"[{time.perf_counter() - self.t0:6.1f} s] {text}", flush=True)
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -43,6 +43,7 @@ from calibration import (
     ShapeFromMotionCalibrator,
 )
 from calibration.metrics import frame_free_rmse, percent_of_full_scale, rmse_per_axis
+from calibration.model import jsonable
 
 __all__ = ["main", "build_parser", "run", "save_known_loads", "load_known_loads",
            "CLIError", "TrialGroup", "perturb_reference", "torque_excitation",
@@ -367,20 +368,6 @@ def _rel(sv: np.ndarray, k: int = 5) -> list[float]:
 
 def _fmt(values: Sequence[float], spec: str = ".3g") -> str:
     return "[" + ", ".join(format(float(v), spec) for v in values) + "]"
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return _jsonable(obj.item())
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return str(obj)
-    return obj
 
 
 # -- the fits ------------------------------------------------------------------------------------
@@ -796,7 +783,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     print(format_report(rep), flush=True)
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
-        json_out.write_text(json.dumps(_jsonable(rep), indent=2) + "\n", encoding="utf-8")
+        json_out.write_text(json.dumps(jsonable(rep), indent=2) + "\n", encoding="utf-8")
     return rep
 
 
