@@ -93,6 +93,7 @@ class StrainGaugeSensor:
         self._shape = layout * scale[:, None] / np.sqrt(3.0)
         self._bias = draw.uniform(-self.bias_range, self.bias_range, size=p)
         self._quadratic = self.nonlinearity * draw.uniform(-1.0, 1.0, size=p)
+        self._quadratic_per_count = self._quadratic / self.full_scale_counts
         self._rng = np.random.default_rng(np.random.SeedSequence([int(self.seed), 0x0015E]))
 
     # -- ground truth, for evaluation only -------------------------------------------------
@@ -124,8 +125,12 @@ class StrainGaugeSensor:
         """
         w = self._check_wrench(wrench)
         strain = w @ self._shape
-        strain = strain + self._quadratic * strain**2 / self.full_scale_counts
-        return strain + self._bias
+        # in place: this runs once per environment step
+        z = strain * strain
+        z *= self._quadratic_per_count
+        z += strain
+        z += self._bias
+        return z
 
     def measure(self, wrench: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
         """Raw gauge counts for the true ``wrench`` ``(6,)`` or ``(n, 6)``.
@@ -135,10 +140,12 @@ class StrainGaugeSensor:
         """
         z = self.noise_free(wrench)
         if self.noise_std > 0:
-            z = z + (self._rng if rng is None else rng).normal(0.0, self.noise_std, z.shape)
+            z += (self._rng if rng is None else rng).normal(0.0, self.noise_std, z.shape)
         if self.quantize:
-            z = np.rint(z)
-        return np.clip(z, -self.adc_limit, self.adc_limit)
+            np.rint(z, out=z)
+        np.minimum(z, self.adc_limit, out=z)
+        np.maximum(z, -self.adc_limit, out=z)
+        return z
 
     def saturated(self, counts: np.ndarray) -> np.ndarray:
         """Boolean mask of readings at the ADC limit (they carry no load information)."""
@@ -157,6 +164,7 @@ class StrainGaugeSensor:
                 f"wrench has shape {w.shape}; expected (6,) or (n, 6) = [fx, fy, fz, tx, ty, tz]."
                 " Pad a force with zero torque: np.r_[f, 0, 0, 0]."
             )
-        if not np.all(np.isfinite(w)):
+        total = float(w.sum())  # NaN and inf propagate into the sum: one cheap test
+        if total != total or abs(total) == np.inf:
             raise ValueError("wrench contains NaN or inf; check the simulator's joint reactions.")
         return w
