@@ -47,7 +47,7 @@ def test_inertial_magnitudes_follow_the_true_load(tmp_path) -> None:
     mass, com = tool_side(1.0, arm)
     true = np.linalg.norm(wave.W[:, :3], axis=1) / (mass * 9.81)
     est = inertial_magnitudes(wave.tool_pose, com)
-    inner = slice(5, -5)  # the central difference needs neighbours; skip the start-up jerk
+    inner = slice(5, -5)  # skip the start-up jerk and the filter's edge samples
     # measured: residual 0.0017 of the weight against a swing of 0.0061 (std), i.e. the model
     # explains ~92 % of the variance; 50 Hz poses cannot resolve the controller's within-step
     # jerks, which the sensor does see
