@@ -88,10 +88,6 @@ class _Side(LoadSubspace):
         grad = 2.0 * self.x @ Q + (part[nq:] if self.bias else 0.0)
         return grad**2 @ self.noise_var_x
 
-    def reconstruction(self) -> np.ndarray:
-        """The readings projected on the load subspace, ``(n, p)``."""
-        return self.readings(self.x)
-
 
 class CollaborativeCalibrator:
     """Calibrate two force sensors from readings taken while they press on each other.
@@ -180,7 +176,6 @@ class CollaborativeCalibrator:
                 f"record at least {3 * n_unknowns} (thousands in practice)."
             )
         a, b = _Side("a", Z_a, self.bias), _Side("b", Z_b, self.bias)
-        self._sides = (a, b)
         t0 = time.perf_counter()
         A = np.hstack([_quad_lin(a.x, self.bias), -_quad_lin(b.x, self.bias)]
                       + ([np.ones((n, 1))] if self.bias else []))
@@ -409,7 +404,7 @@ class CollaborativeCalibrator:
                 raise type(exc)(f"sensor {side.name}: {exc}") from exc
             calibrations.append(side.calibration(Ellipsoid(Q, center).L, center))
         (Ca, z0a), (Cb, z0b) = calibrations
-        Za_fit, Zb_fit = a.reconstruction(), b.reconstruction()
+        Za_fit, Zb_fit = a.readings(a.x), b.readings(b.x)  # readings on the load subspaces
         frame_a = frame_b = "arbitrary"
         if anchor is not None:  # take over the anchor's frame
             cal = anchor.calibration_ if hasattr(anchor, "calibration_") else anchor

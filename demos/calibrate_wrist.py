@@ -37,7 +37,12 @@ from typing import Any
 import numpy as np
 
 from calibration import LeastSquaresCalibrator, ShapeFromMotionCalibrator
-from calibration.metrics import frame_free_rmse, percent_of_full_scale, table1
+from calibration.metrics import (
+    frame_free_rmse,
+    percent_of_full_scale,
+    smoothed_magnitude,
+    table1,
+)
 from calibration.model import jsonable
 
 G = 9.81
@@ -178,10 +183,9 @@ def pose_grid(n: int) -> list[np.ndarray]:
     return out
 
 
-KNOWN_POSES = None  # set lazily: tool down; horizontal; horizontal spun a quarter turn
-
-
 def known_load_poses() -> list[np.ndarray]:
+    """The three static holds of shape from motion: tool down; horizontal; horizontal spun a
+    quarter turn (gravity along three orthogonal sensor axes)."""
     from sfm_envs.envs.puma_wrist import HOME_Q
 
     down, side, quarter = HOME_Q.copy(), HOME_Q.copy(), HOME_Q.copy()
@@ -361,12 +365,12 @@ def run(cfg: Config, out: Path, quick: bool = False) -> dict[str, Any]:
         m_adapter, _ = tool_side(0.0, (0.0, 0.0, 0.1))
         wave = record_wave(cfg, data, f"sfm/puma-wrist/validation-{j}-v0", (0.0, 0.0, 0.1),
                            load / G - m_adapter, cfg.sweep_time, cfg.spin_speed)
-        table[load], traces[load] = {}, {"true": np.linalg.norm(wave.W[:, :3], axis=1)}
+        table[load], traces[load] = {}, {}
         preds = {name: model.predict(wave.Z) for name, model in models.items()}
         preds["true"] = (wave.Z - sensor.true_bias) @ sensor.true_calibration_matrix.T
         for name, pred in preds.items():
             table[load][name] = table1(pred[:, :3], load, window=SMOOTH_WINDOW)
-            traces[load][name] = np.linalg.norm(pred[:, :3], axis=1)
+            traces[load][name] = smoothed_magnitude(pred[:, :3], SMOOTH_WINDOW)
             sq[name] += np.sum((pred - wave.W) ** 2, axis=0)
         n_val += len(wave.Z)
     rmse = {name: np.sqrt(v / n_val) for name, v in sq.items()}
@@ -467,13 +471,12 @@ def _plots(out: Path, waves: list[Wave], sfm: ShapeFromMotionCalibrator,
     plt.close(fig)
 
     fig, axes = plt.subplots(len(traces), 1, figsize=(7, 2.6 * len(traces)), squeeze=False)
-    window = SMOOTH_WINDOW
-    kernel = np.ones(window) / window
     for ax, (load, tr) in zip(axes[:, 0], traces.items(), strict=True):
         for key, label in (("ls", "least squares"), ("sfm", "shape from motion"),
                            ("sfm_comp", "SfM, inertia compensated")):
-            smooth = np.convolve(tr[key], kernel, mode="valid")
-            ax.plot((np.arange(smooth.size) + window / 2) * 0.02, smooth, lw=0.8, label=label)
+            smooth = tr[key]  # the Table-1 smoothed magnitude (full windows only)
+            t = (np.arange(smooth.size) + SMOOTH_WINDOW / 2) * 0.02
+            ax.plot(t, smooth, lw=0.8, label=label)
         ax.axhline(load, color="k", lw=0.8, ls="--", label=f"{load} N (true)")
         ax.set_ylabel("|F| smoothed (N)")
         ax.legend(loc="upper right", fontsize=7, ncol=2)
