@@ -6,6 +6,7 @@ This package never imports ``calibration`` or ``primordial``: demos and the CLI 
 
 from gymnasium.envs.registration import register, registry
 
+import sfm_envs.sim  # noqa: F401 - imports pybullet first, without its build-time banner
 from sfm_envs.sensors import StrainGaugeSensor
 
 __all__ = ["StrainGaugeSensor", "ENV_IDS"]
