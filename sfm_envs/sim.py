@@ -4,19 +4,61 @@ Never touches the global ``pybullet`` connection, so many environments can live 
 (and in Gymnasium vector environments). DIRECT (headless) by default; ``gui=True`` opens the
 PyBullet GUI. :meth:`Simulation.render_rgb` draws with the TinyRenderer, which works headless.
 
+PyBullet's C library prints a build-time banner when imported and ``argv[0]=`` when it connects
+(straight to file descriptors 1 and 2, past ``sys.stdout``). Both are silenced here
+(:func:`quiet_c_output`): importing this module imports ``pybullet`` quietly, and a DIRECT
+connection is made quietly. The GUI keeps its messages (they can matter to a person at the
+window). ``sfm_envs/__init__.py`` imports this module first, so the banner never shows.
+
 Units: SI (m, s, kg, N, N·m). The world frame has z up and gravity ``(0, 0, -g)``.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import os
+import sys
 import tempfile
+from collections.abc import Iterator
 
 import numpy as np
-import pybullet
-from pybullet_utils.bullet_client import BulletClient
 
-__all__ = ["Simulation"]
+__all__ = ["Simulation", "quiet_c_output"]
+
+_LIBC = ctypes.CDLL(None)
+
+
+@contextlib.contextmanager
+def quiet_c_output() -> Iterator[None]:
+    """Send whatever C code writes to file descriptors 1 and 2 to ``os.devnull`` meanwhile.
+
+    Python's own buffered output is flushed first, and C's ``stdout`` buffer is flushed before
+    the descriptors are restored (on a pipe it is fully buffered, so without that the text
+    would come out later, after the restore).
+    """
+    for stream in (sys.stdout, sys.stderr):
+        if stream is not None:
+            with contextlib.suppress(Exception):
+                stream.flush()
+    saved: list[int] = []
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        for fd in (1, 2):
+            saved.append(os.dup(fd))
+            os.dup2(devnull, fd)
+        yield
+    finally:
+        _LIBC.fflush(None)
+        for fd, copy in zip((1, 2), saved, strict=False):
+            os.dup2(copy, fd)
+            os.close(copy)
+        os.close(devnull)
+
+
+with quiet_c_output():
+    import pybullet  # noqa: E402 - its build-time banner goes to /dev/null
+from pybullet_utils.bullet_client import BulletClient  # noqa: E402
 
 
 class Simulation:
@@ -51,9 +93,11 @@ class Simulation:
         self.physics_dt = self.control_dt / self.substeps
         self.gravity = float(gravity)
         self.gui = bool(gui)
-        self.client: BulletClient | None = BulletClient(
-            connection_mode=pybullet.GUI if gui else pybullet.DIRECT
-        )
+        if gui:
+            self.client: BulletClient | None = BulletClient(connection_mode=pybullet.GUI)
+        else:
+            with quiet_c_output():
+                self.client = BulletClient(connection_mode=pybullet.DIRECT)
         self._configure()
         self._step_fn = self.client.stepSimulation
         if gui:
