@@ -32,7 +32,7 @@ from typing import Literal
 
 import numpy as np
 
-from calibration._validation import as_matrix, check_fitted
+from calibration._validation import as_matrix, as_real, check_fitted
 from calibration.constraints import Ellipsoid, _make_positive_definite
 from calibration.exceptions import (
     CalibrationError,
@@ -295,8 +295,10 @@ class CollaborativeCalibrator:
             raise DegenerateKnownLoadsError(
                 f"sensor {side.name}: a tare alone fixes only the bias; add known loads."
             )
-        Zk = as_matrix(f"known loads of sensor {side.name}", loads[0], cols=side.n_gauges)
-        Fk = as_matrix(f"known forces of sensor {side.name}", loads[1], cols=D)
+        Zk = as_matrix(f"known loads of sensor {side.name}", loads[0], cols=side.n_gauges,
+                       rows="known loads")
+        Fk = as_matrix(f"known forces of sensor {side.name}", loads[1], cols=D,
+                       rows="known loads")
         if Zk.shape[0] != Fk.shape[0]:
             raise DegenerateKnownLoadsError(
                 f"sensor {side.name}: {Zk.shape[0]} known readings but {Fk.shape[0]} forces."
@@ -315,8 +317,9 @@ class CollaborativeCalibrator:
 
         if tare_z is not None or not self.bias:
             if self.bias:
-                tz = as_matrix(f"tare of sensor {side.name}", np.atleast_2d(tare_z),
-                               cols=side.n_gauges)
+                tz = as_matrix(f"tare of sensor {side.name}",
+                               np.atleast_2d(as_real(f"tare of sensor {side.name}", tare_z)),
+                               cols=side.n_gauges, rows="tare readings")
                 c = side.coords(tz).mean(axis=0)
             else:
                 c = np.zeros(D)
@@ -442,7 +445,8 @@ class CollaborativeCalibrator:
     def predict(self, Z_a: np.ndarray, Z_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Forces ``(F_a (n, 3), F_b (n, 3))``, each in the frame its calibration names."""
         check_fitted(self, "calibrations_")
-        return self.calibrations_[0].apply(Z_a), self.calibrations_[1].apply(Z_b)
+        return (self.calibrations_[0]._apply(Z_a, "predicting"),
+                self.calibrations_[1]._apply(Z_b, "predicting"))
 
 
 def _null_dimension(sv: np.ndarray, tol: float) -> int:

@@ -122,7 +122,7 @@ def factorize(
     RankDeficiencyError: ``rank`` exceeds ``min(n, p)`` or ``σ_r`` is at round-off level.
     """
     if check_finite or not (isinstance(Z, np.ndarray) and Z.dtype == np.float64 and Z.ndim == 2):
-        Z = as_matrix("Z", Z, min_rows=2)
+        Z = as_matrix("Z", Z, min_rows=2, before="factorizing")
     n, p = Z.shape
     if channel_scale is None:
         scale = np.ones(p)

@@ -102,4 +102,4 @@ class LeastSquaresCalibrator:
     def predict(self, Z: np.ndarray) -> np.ndarray:
         """Loads ``(n, m)`` from raw counts ``Z (n, p)``."""
         check_fitted(self)
-        return self.calibration_.apply(Z)
+        return self.calibration_._apply(Z, "predicting")

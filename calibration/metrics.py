@@ -29,7 +29,7 @@ __all__ = [
 def smoothed_magnitude(F: np.ndarray, window: int = 10) -> np.ndarray:
     """``‖f_i‖`` of ``F (n, d)`` smoothed by a centred moving average of ``window`` samples
     (``(n - window + 1,)``: only full windows)."""
-    F = as_matrix("F", F)
+    F = as_matrix("F", F, before="computing errors")
     mag = np.linalg.norm(F, axis=1)
     window = int(max(1, min(window, mag.size)))
     kernel = np.ones(window) / window
@@ -56,8 +56,8 @@ def table1(F_measured: np.ndarray, true_magnitude: float, window: int = 10) -> d
 
 def rmse_per_axis(F_pred: np.ndarray, F_true: np.ndarray) -> np.ndarray:
     """Root-mean-square error of each column, ``(m,)``, in the loads' units."""
-    P = as_matrix("F_pred", F_pred)
-    T = as_matrix("F_true", F_true, cols=P.shape[1])
+    P = as_matrix("F_pred", F_pred, before="computing errors")
+    T = as_matrix("F_true", F_true, cols=P.shape[1], before="computing errors")
     if P.shape != T.shape:
         raise ValueError(f"F_pred {P.shape} and F_true {T.shape} must have the same shape.")
     return np.sqrt(np.mean((P - T) ** 2, axis=0))
@@ -70,8 +70,8 @@ def percent_of_full_scale(errors: np.ndarray, full_scale: np.ndarray | float) ->
 
 def best_similarity(F_pred: np.ndarray, F_true: np.ndarray) -> tuple[float, np.ndarray]:
     """``s, R`` minimising ``‖F_true - s F_pred Rᵀ‖`` with ``R ∈ O(d)`` (rotation or mirror)."""
-    P = as_matrix("F_pred", F_pred)
-    T = as_matrix("F_true", F_true, cols=P.shape[1])
+    P = as_matrix("F_pred", F_pred, before="computing errors")
+    T = as_matrix("F_true", F_true, cols=P.shape[1], before="computing errors")
     W, sv, Xt = np.linalg.svd(T.T @ P)
     R = W @ Xt
     s = float(sv.sum() / np.sum(P * P))

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration._validation import as_matrix
+from calibration._validation import as_matrix, as_real
 from calibration.exceptions import CalibrationError, CalibrationFileError
 
 __all__ = ["Calibration", "FORMAT", "VERSION", "default_axes", "jsonable"]
@@ -97,8 +97,12 @@ class Calibration:
 
     def apply(self, Z: np.ndarray) -> np.ndarray:
         """Loads ``(n, m)`` from raw counts ``Z (n, p)`` (a single ``(p,)`` row gives ``(m,)``)."""
+        return self._apply(Z, "applying the calibration")
+
+    def _apply(self, Z: np.ndarray, before: str) -> np.ndarray:
+        """:meth:`apply`, its NaN remedy worded for the caller (``"predicting"``...)."""
         single = np.ndim(Z) == 1
-        Z2 = as_matrix("Z", np.atleast_2d(Z), cols=self.n_gauges)
+        Z2 = as_matrix("Z", np.atleast_2d(as_real("Z", Z)), cols=self.n_gauges, before=before)
         out = (Z2 - self.bias_) @ self.matrix_.T
         return out[0] if single else out
 

@@ -23,7 +23,7 @@ from typing import Literal
 
 import numpy as np
 
-from calibration._validation import as_matrix, check_fitted
+from calibration._validation import as_matrix, as_real, check_fitted
 from calibration.constraints import fit_quadric, refine_orthogonal, refine_radial
 from calibration.exceptions import (
     CalibrationError,
@@ -151,7 +151,7 @@ class ShapeFromMotionCalibrator:
                 "record more samples (hundreds to thousands while waving the load)."
             )
         if magnitudes is not None:
-            magnitudes = np.asarray(magnitudes, dtype=float).reshape(-1)
+            magnitudes = as_real("magnitudes", magnitudes).reshape(-1)
             if magnitudes.shape != (n,) or not np.all(np.isfinite(magnitudes)) or np.any(
                     magnitudes <= 0):
                 raise CalibrationError(
@@ -253,7 +253,7 @@ class ShapeFromMotionCalibrator:
         self.calibration_ = self._calibration(C, z0, "arbitrary", "unit")
         self.alignment_: Alignment | None = None
         if known_loads is not None:
-            self.align(*known_loads, prior=prior)
+            self._align(*known_loads, prior=prior, before="fitting")
         return self
 
     def align(
@@ -269,6 +269,10 @@ class ShapeFromMotionCalibrator:
         readings that the unit-frame calibration maps to its axes, which compares the prior and
         the fit on the whole load subspace).
         """
+        return self._align(Z_known, F_known, prior, Z_prior, before="aligning")
+
+    def _align(self, Z_known: np.ndarray, F_known: np.ndarray, prior: np.ndarray | None = None,
+               Z_prior: np.ndarray | None = None, *, before: str) -> ShapeFromMotionCalibrator:
         check_fitted(self)
         d = self.force_dim
         cal = self.calibration_
@@ -276,8 +280,8 @@ class ShapeFromMotionCalibrator:
             raise CalibrationError(
                 "this calibration is already oriented; fit again before aligning anew."
             )
-        Zk = as_matrix("Z_known", Z_known, cols=cal.n_gauges)
-        Fk = as_matrix("F_known", F_known, cols=d)
+        Zk = as_matrix("Z_known", Z_known, cols=cal.n_gauges, before=before, rows="known loads")
+        Fk = as_matrix("F_known", F_known, cols=d, before=before, rows="known loads")
         if Zk.shape[0] != Fk.shape[0]:
             raise DegenerateKnownLoadsError(
                 f"Z_known has {Zk.shape[0]} rows but F_known has {Fk.shape[0]}; pair them."
@@ -285,7 +289,7 @@ class ShapeFromMotionCalibrator:
         U = cal.apply(Zk)
         prior_U = prior_F = None
         if prior is not None:
-            prior = np.asarray(prior, dtype=float)
+            prior = as_real("prior", prior)
             if prior.shape != (d, cal.n_gauges):
                 raise CalibrationError(
                     f"prior has shape {prior.shape}; expected a nominal calibration matrix "
@@ -296,7 +300,7 @@ class ShapeFromMotionCalibrator:
                 # prior there compares the two matrices on the load subspace, without data
                 Zp = cal.bias_ + np.linalg.pinv(cal.matrix_).T
             else:
-                Zp = as_matrix("Z_prior", Z_prior, cols=cal.n_gauges)
+                Zp = as_matrix("Z_prior", Z_prior, cols=cal.n_gauges, before=before)
             prior_U = cal.apply(Zp)
             prior_F = (Zp - cal.bias_) @ prior.T
         alignment = procrustes_align(U, Fk, prior_U=prior_U, prior_F=prior_F)
@@ -365,11 +369,12 @@ class ShapeFromMotionCalibrator:
             except CalibrationError as exc:
                 raise type(exc)(f"trial {k}: {exc}") from exc
             cal = self._calibration(C, z0, "arbitrary", "unit")
-            Zk = as_matrix(f"known_loads[{k}] readings", Zk, cols=cal.n_gauges)
-            Fk = as_matrix(f"known_loads[{k}] loads", Fk, cols=d)
+            Zk = as_matrix(f"known_loads[{k}] readings", Zk, cols=cal.n_gauges,
+                           rows="known loads")
+            Fk = as_matrix(f"known_loads[{k}] loads", Fk, cols=d, rows="known loads")
             prior_U = prior_F = None
             if prior is not None:
-                prior = np.asarray(prior, dtype=float)
+                prior = as_real("prior", prior)
                 nominal_shape = np.linalg.pinv(prior).T  # S̃ (d + t, p)
                 trial_prior = np.linalg.pinv((blocks[k] @ nominal_shape).T)
                 Zp = np.asarray(Z)
@@ -403,4 +408,4 @@ class ShapeFromMotionCalibrator:
         """Loads from raw counts ``Z (n, p)``: ``(n, d)`` forces, or ``(n, 6)`` wrenches after
         :meth:`fit_trials` (``(n, 3)`` = fx, fy, tz in the planar case)."""
         check_fitted(self)
-        return self.calibration_.apply(Z)
+        return self.calibration_._apply(Z, "predicting")
