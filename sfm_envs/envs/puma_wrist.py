@@ -16,6 +16,17 @@ Tasks (``task`` kwarg)
     when the plate normal is within 1 degree of the table normal and the force within tolerance
     for ``HOLD_STEPS`` steps (terminates). Exceeding the limit terminates as a failure.
 
+Surface (``surface`` kwarg, contact tasks)
+    ``"table"`` (default): the horizontal table above, the tool pointing straight down from
+    ``HOME_Q``. ``"wall"``: the same plate (50 x 50 x 4 cm) stood up as a vertical wall in front
+    of the tool, its face normal along world -x, and the arm at ``HOME_Q_WALL`` (the same
+    forearm azimuth, the tool pointing horizontally along world +x; smallest singular value of
+    the TCP Jacobian 0.25). The gap (1-3 cm) is drawn as for the table and the accommodate tilt
+    (3-8 degrees) is about a random axis in the wall's plane. In the tool frame the task is the
+    same (push along the tool's +z); what changes is gravity, which acts along the tool's +x
+    instead of its +z. ``contact_force``, ``tilt_error`` and ``table_normal`` refer to the
+    surface in use. ``"wall"`` with ``task="calibrate"`` is refused (there is no surface).
+
 Action (``Box(-1, 1, (6,), float32)``, clipped)
     ``control="twist"`` (default): the TCP twist ``[v; omega]`` in the tool frame (axes of the
     sensor frame), scaled by ``max_linear_speed`` (m/s) and ``max_angular_speed`` (rad/s), turned
@@ -54,7 +65,8 @@ from sfm_envs.sim import Simulation
 
 __all__ = [
     "PumaWristEnv", "TASKS", "CONTROLS", "HOME_Q", "FORCE_TARGET", "FORCE_LIMIT",
-    "FORCE_TOLERANCE", "HOLD_STEPS", "TABLE_STIFFNESS", "TABLE_DAMPING",
+    "FORCE_TOLERANCE", "HOLD_STEPS", "TABLE_STIFFNESS", "TABLE_DAMPING", "SURFACES",
+    "HOME_Q_WALL",
 ]
 
 TASKS = ("calibrate", "guarded_move", "accommodate")
@@ -63,6 +75,13 @@ CONTROLS = ("twist", "joint_velocity")
 # is raised 1 rad so that the elbow is 1 rad from its stretched-arm singularity: the smallest
 # singular value of the TCP Jacobian is 0.17 here (0.09 with the upper arm at 0.5 rad).
 HOME_Q = np.array([0.0, 1.0, -np.pi / 2 - 1.0, 0.0, -np.pi / 2, 0.0])
+SURFACES = ("table", "wall")
+# surface="wall": upper arm 0.4 rad lower, elbow 0.8 rad more bent, wrist bent the other way so
+# the tool points along world +x (its z axis within 1e-7 of +x, solved numerically); the wrist is
+# 1.2 rad from its singularity and the Jacobian's smallest singular value is 0.25 (best of a grid).
+HOME_Q_WALL = np.array([0.0, 0.6, -np.pi / 2 - 1.8, 0.0, 1.2, 0.0])
+# the wall's base orientation: the box's local z (its top face normal) along world -x
+_WALL_QUAT = np.array([0.0, -np.sqrt(0.5), 0.0, np.sqrt(0.5)])
 FORCE_TARGET = 10.0  # N
 FORCE_LIMIT = 30.0  # N
 FORCE_TOLERANCE = 1.5  # N
@@ -91,6 +110,8 @@ class PumaWristEnv(gym.Env):
         (1 kg at (0, 0, 0.1) for calibrate, none for the contact tasks).
     control:
         ``"twist"`` or ``"joint_velocity"``.
+    surface:
+        ``"table"`` (default) or ``"wall"`` for the contact tasks (module docstring).
     render_mode:
         ``None``, ``"human"`` (PyBullet GUI) or ``"rgb_array"`` (TinyRenderer, headless).
     sensor_kwargs:
@@ -122,10 +143,16 @@ class PumaWristEnv(gym.Env):
         max_angular_speed: float = 1.5,
         max_joint_speed: float = 1.5,
         dls_damping: float = 0.02,
+        surface: str = "table",
     ) -> None:
         super().__init__()
         if task not in TASKS:
             raise ValueError(f"task={task!r} is not one of {TASKS}.")
+        if surface not in SURFACES:
+            raise ValueError(f"surface={surface!r} is not one of {SURFACES}.")
+        if surface != "table" and task == "calibrate":
+            raise ValueError(f"surface={surface!r} applies to the contact tasks "
+                             "('guarded_move', 'accommodate'); task='calibrate' has no surface.")
         if control not in CONTROLS:
             raise ValueError(f"control={control!r} is not one of {CONTROLS}.")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -140,6 +167,8 @@ class PumaWristEnv(gym.Env):
                 raise ValueError(f"{name}={value!r} must be positive and finite.")
         self.task = task
         self.control = control
+        self.surface = surface
+        self.home_q = (HOME_Q_WALL if surface == "wall" else HOME_Q).copy()
         self.render_mode = render_mode
         self.sensor_seed = int(sensor_seed)
         default_mass, default_offset = DEFAULT_PAYLOAD[task]
@@ -163,7 +192,7 @@ class PumaWristEnv(gym.Env):
                 TABLE_HALF, (0.8, -0.15, 0.3), contact_stiffness=TABLE_STIFFNESS,
                 contact_damping=TABLE_DAMPING,
             )
-        self.robot.reset_joints(HOME_Q)
+        self.robot.reset_joints(self.home_q)
         self._initial_state = self.sim.save_state()
         self._scale = np.array([self.max_linear_speed] * 3 + [self.max_angular_speed] * 3)
         self._twist_control = control == "twist"
@@ -203,7 +232,7 @@ class PumaWristEnv(gym.Env):
         super().reset(seed=seed)
         self.sim.restore_state(self._initial_state)
         rng = self.np_random
-        q0 = HOME_Q + rng.uniform(-0.02, 0.02, size=6)
+        q0 = self.home_q + rng.uniform(-0.02, 0.02, size=6)
         self.robot.reset_joints(q0)
         if self.table is not None:
             self._place_table(rng)
@@ -282,22 +311,27 @@ class PumaWristEnv(gym.Env):
 
     @property
     def table_normal(self) -> np.ndarray:
-        """Unit normal (3,) of the table top in the world frame (contact tasks)."""
+        """Unit normal (3,) of the table top (the wall's face) in the world (contact tasks)."""
         return self._table_normal.copy()
 
     # -- internals -------------------------------------------------------------------------
     def _place_table(self, rng: np.random.Generator) -> None:
         c = self.sim._require()
         tcp, _, rot = self.robot.tcp_pose()
+        wall = self.surface == "wall"
         if self.task == "accommodate":
             tilt = rng.uniform(np.deg2rad(3.0), np.deg2rad(8.0))
             heading = rng.uniform(0.0, 2 * np.pi)
-            axis = np.array([np.cos(heading), np.sin(heading), 0.0])
+            # an axis in the surface's plane (the wall's plane is world y-z)
+            axis = (np.array([0.0, np.cos(heading), np.sin(heading)]) if wall
+                    else np.array([np.cos(heading), np.sin(heading), 0.0]))
         else:
-            tilt, axis = 0.0, np.array([1.0, 0.0, 0.0])
+            tilt, axis = 0.0, np.array([0.0, 1.0, 0.0] if wall else [1.0, 0.0, 0.0])
         quat = np.concatenate((axis * np.sin(tilt / 2), [np.cos(tilt / 2)]))
+        if wall:  # tilt applied in the world after standing the plate up
+            quat = _quat_multiply(quat, _WALL_QUAT)
         normal = quat_to_matrix(quat)[:, 2]
-        # lowest plate corner (world) relative to the TCP, measured along the table normal
+        # lowest plate corner (world) relative to the TCP, measured along the surface normal
         hx, hy = 0.04, 0.04
         corners = [rot @ np.array([sx * hx, sy * hy, 0.0]) for sx in (-1, 1) for sy in (-1, 1)]
         lowest = min(float(normal @ v) for v in corners)
@@ -375,3 +409,13 @@ class PumaWristEnv(gym.Env):
         if self.task == "accommodate":
             info["tilt_error"] = float(self._tilt)
         return info
+
+
+def _quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a b`` of quaternions ``(x, y, z, w)`` (rotate by ``b``, then ``a``)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz])
