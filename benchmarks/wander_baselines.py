@@ -24,8 +24,7 @@ import numpy as np
 
 import sfm_envs  # noqa: F401
 from sfm_envs.metrics import EpisodeMetrics, EpisodeRecorder, summarize
-from sfm_envs.operators import make_operator
-from sfm_envs.wander_operators import make_naive_controller
+from sfm_envs.operators import make_naive_controller, make_operator
 
 ENV_ID = "sfm_envs/Wander-v0"
 

@@ -1,0 +1,310 @@
+"""Controllers for ``sfm_envs/Wander-v0``: the teacher (a careful human) and a naive avoider.
+
+Both have SB3's policy interface, ``predict(obs, state=None, episode_start=None,
+deterministic=True) -> (action, state)``, act on the observation alone (ranges, encoder wheel
+speeds, bumper, stall flag; never the pose), and return ``(2,)`` float32 wheel speeds in [-1, 1]
+(or ``(1, 2)`` for a batch of one). ``sfm_envs.operators.make_operator(env, "wander")`` returns a
+:class:`WanderTeacher`; :func:`make_naive_controller` a :class:`NaiveAvoider`.
+
+Geometry used by both: ray ``k`` of ``n`` looks at bearing ``b_k = 2 pi k / n`` (rad, CCW from
+the front); the range in metres from the robot's surface is ``d_k = ranges_k * max_range``; a
+wheel-speed action ``(l, r)`` gives forward speed ``v = (l + r) / 2`` and turn rate
+``omega = (r - l) / (2 h)`` in action units, ``h = WHEEL_SEPARATION / 2``.
+
+The teacher, :class:`WanderTeacher`
+-----------------------------------
+A careful human teleoperator with a joystick, watching the robot. Modes:
+
+``cruise``
+    Drive at ``cruise`` (0.6 of full speed), slowing down as the nearest obstacle in the front
+    +-45 degrees gets closer than ``slow_distance`` (0.7 m; down to 0.25 of cruise). Steer
+    towards open space: the turn rate is ``k_open`` times the bearing of the range-weighted
+    mean direction of the front +-90 degrees (weights ``d_k^2``; ``k_open`` 1.5), minus
+    ``k_avoid`` (5) times the lateral push ``sum_k w_k sin(b_k)`` of the obstacles closer than
+    ``avoid_distance`` (0.4 m; ``w_k = (1 - d_k / avoid_distance)^2``), both scaled by
+    ``cruise``, plus a slow random meander (an Ornstein-Uhlenbeck turn rate with standard
+    deviation ``meander_std`` = 0.3 and correlation time ``meander_time`` = 3 s).
+``back``
+    On a stall, a bump, or a *jam*, back up at ``back_speed`` (0.4) for 0.6-1.2 s (drawn), or
+    until the rear +-45 degrees is closer than 0.1 m. A jam is what a watching human sees: the
+    robot's dead-reckoned position (integrated from the encoder speeds in the observations) has
+    stayed within ``jam_radius`` (0.2 m) for ``jam_time`` (4 s), or the front is closer than
+    5 cm for 1 s.
+``turn``
+    Then turn in place towards the side with more open space (the larger sum of ranges, left
+    half vs right half) by 60-150 degrees (drawn; 150-210 after three escapes within 20 s: the
+    operator turns round), measured by dead reckoning, and at least until the front +-30 degrees
+    is clear for 0.5 m; then cruise again.
+
+Human imperfection: the teacher acts on the observation ``delay_steps`` old (default 4 steps,
+0.2 s at 20 Hz, a human reaction time), the meander is always present (a seeded property of the
+operator), and with ``deterministic=False`` white noise (``noise_std``, 0.05 of full speed) is
+added to each wheel. Escape durations, turn angles and the meander come from the operator's own
+generator (``seed``).
+
+The naive controller, :class:`NaiveAvoider`
+-------------------------------------------
+A Braitenberg-style reactive avoider that never backs up: forward speed ``v = cruise * clip((f -
+stop_distance) / (slow_distance - stop_distance), v_min, 1)`` with ``f`` the nearest range in the
+front +-45 degrees and ``v_min = 0.2 > 0``; turn rate ``omega = -k_avoid * cruise * sum_k w_k
+sin(b_k)`` (``k_avoid`` 6) with ``w_k = (1 - d_k / avoid_distance)^2`` for rays closer than
+``avoid_distance`` (0.5 m): it turns away from the nearer side. No memory, no delay, no noise,
+no reaction to the bumper or the stall flag. Where the pushes from both sides balance, or where
+the ring does not see the obstacle at all (a 5 cm wall met end-on between two rays, 22.5 degrees
+apart with 16 rays), it keeps creeping forward into it. A round robot that can turn on the spot
+is not trapped by a dead end's shape alone: inside a U the naive avoider usually turns round
+(measured: out of 0.42-0.6 m wide Us in 7-12 s); it jams at wall ends, in wedges and corners.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sfm_envs.assets.make_wander_robot_urdf import WHEEL_RADIUS, WHEEL_SEPARATION
+from sfm_envs.envs.wander import WanderEnv
+from sfm_envs.operators.base import Operator, unwrap_env
+from sfm_envs.robots.wander_robot import MAX_WHEEL_SPEED
+
+__all__ = ["WanderTeacher", "NaiveAvoider", "make_wander_operator", "make_naive_controller"]
+
+_HALF_TRACK = WHEEL_SEPARATION / 2
+_V_MAX = MAX_WHEEL_SPEED * WHEEL_RADIUS  # m/s at action 1
+
+
+def _wander_env(env: gym.Env) -> WanderEnv:
+    return unwrap_env(env, WanderEnv, "Wander-v0", "a wander controller")
+
+
+class _RangeGeometry:
+    """Ray bearings and sector masks of an environment."""
+
+    def __init__(self, base: WanderEnv) -> None:
+        self.n = base.n_rays
+        self.max_range = base.max_range
+        b = 2 * np.pi * np.arange(self.n) / self.n
+        self.bearing = np.where(b > np.pi, b - 2 * np.pi, b)  # (-pi, pi]
+        self.sin = np.sin(self.bearing)
+        self.cos = np.cos(self.bearing)
+        ab = np.abs(self.bearing)
+        self.front45 = ab <= np.pi / 4 + 1e-9
+        self.front30 = ab <= np.pi / 6 + 1e-9
+        self.front90 = ab <= np.pi / 2 + 1e-9
+        self.rear45 = ab >= 3 * np.pi / 4 - 1e-9
+        self.left = (self.bearing > 0) & (self.bearing < np.pi)
+        self.right = self.bearing < 0
+
+    def metres(self, ranges: np.ndarray) -> np.ndarray:
+        return np.asarray(ranges, dtype=float) * self.max_range
+
+
+def _wheels(v: float, omega: float) -> np.ndarray:
+    """Wheel actions ``(l, r)`` for forward speed ``v`` and turn rate ``omega`` (action units)."""
+    return np.array([v - omega * _HALF_TRACK, v + omega * _HALF_TRACK])
+
+
+class NaiveAvoider(Operator):
+    """The reactive avoider that never backs up (module docstring). Stateless, deterministic."""
+
+    label = "naive"
+    batch_key = "ranges"
+
+    def __init__(
+        self,
+        env: gym.Env,
+        cruise: float = 0.6,
+        v_min: float = 0.2,
+        stop_distance: float = 0.1,
+        slow_distance: float = 0.7,
+        avoid_distance: float = 0.5,
+        k_avoid: float = 6.0,
+    ) -> None:
+        base = _wander_env(env)
+        if not (0 < v_min <= 1 and 0 < cruise <= 1):
+            raise ValueError(f"cruise={cruise!r} and v_min={v_min!r} must be within (0, 1].")
+        super().__init__(base.dt, seed=None)
+        self.geom = _RangeGeometry(base)
+        self.cruise, self.v_min = float(cruise), float(v_min)
+        self.stop_distance, self.slow_distance = float(stop_distance), float(slow_distance)
+        self.avoid_distance, self.k_avoid = float(avoid_distance), float(k_avoid)
+
+    def _act(self, obs: dict[str, np.ndarray], deterministic: bool) -> np.ndarray:
+        """Wheel speeds ``(2,)``; the same with ``deterministic=False`` (no noise)."""
+        g = self.geom
+        d = g.metres(obs["ranges"])
+        front = float(d[g.front45].min())
+        scale = (front - self.stop_distance) / (self.slow_distance - self.stop_distance)
+        v = self.cruise * min(max(scale, self.v_min), 1.0)
+        w = np.clip(1.0 - d / self.avoid_distance, 0.0, None) ** 2
+        omega = -self.k_avoid * float(w @ g.sin) * self.cruise
+        return _wheels(v, omega)
+
+
+class WanderTeacher(Operator):
+    """The scripted human-like wanderer that escapes stalls and jams (module docstring).
+
+    Parameters (speeds in action units, fractions of full wheel speed; distances in m; times s)
+    ----------
+    env:
+        A ``Wander-v0`` environment (wrapped or not).
+    seed:
+        Seeds the meander, the noise and the drawn escape durations and turn angles.
+    delay_steps:
+        Reaction delay in environment steps (>= 0).
+    noise_std:
+        White noise on each wheel when ``deterministic=False``.
+    meander_std, meander_time:
+        The OU meander of the turn rate (action units of ``omega``) and its correlation time.
+    """
+
+    label = "wander"
+    batch_key = "ranges"
+
+    def __init__(
+        self,
+        env: gym.Env,
+        seed: int | None = 0,
+        delay_steps: int = 4,
+        noise_std: float = 0.05,
+        meander_std: float = 0.3,
+        meander_time: float = 3.0,
+        cruise: float = 0.6,
+        back_speed: float = 0.4,
+        slow_distance: float = 0.7,
+        avoid_distance: float = 0.4,
+        k_open: float = 1.5,
+        k_avoid: float = 5.0,
+        jam_radius: float = 0.2,
+        jam_time: float = 4.0,
+    ) -> None:
+        base = _wander_env(env)
+        for name, value in (("cruise", cruise), ("back_speed", back_speed)):
+            if not (0 < value <= 1):
+                raise ValueError(f"{name}={value!r} must be within (0, 1].")
+        self.jam_steps = max(1, int(round(jam_time / base.dt)))
+        # the meander is the base class's wander, a scalar turn rate
+        super().__init__(base.dt, seed=seed, delay_steps=delay_steps, ou_shape=None,
+                         ou_std=meander_std)
+        # libm's exp (np.exp differs in the last bit for some arguments): the same episodes as
+        # before the operators shared a base class
+        self.set_ou_alpha(math.exp(-self.dt / float(meander_time)))
+        self.env = base
+        self.geom = _RangeGeometry(base)
+        self.noise_std = float(noise_std)
+        self.meander_std = float(meander_std)
+        self.cruise, self.back_speed = float(cruise), float(back_speed)
+        self.slow_distance, self.avoid_distance = float(slow_distance), float(avoid_distance)
+        self.k_open, self.k_avoid = float(k_open), float(k_avoid)
+        self.jam_radius = float(jam_radius)
+        self.reset()
+
+    # -- interface -------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the episode (call at every ``env.reset``; ``episode_start`` does it too)."""
+        super().reset()
+        self.mode = "cruise"
+        self._timer = 0
+        self._turn_left = True
+        self._turn_goal = 0.0
+        self._turned = 0.0
+        self._close_steps = 0
+        self._x = self._y = self._th = 0.0
+        self._trail: deque[tuple[float, float]] = deque(maxlen=self.jam_steps + 1)
+        self._escapes: deque[int] = deque(maxlen=3)
+        #: number of escape manoeuvres started this episode
+        self.n_escapes = 0
+
+    def _act(self, seen: dict[str, np.ndarray], deterministic: bool) -> np.ndarray:
+        """Wheel speeds ``(2,)`` for the delayed observation ``seen``."""
+        self._dead_reckon(seen)
+        action = self._decide(seen)  # uses the meander of the previous step
+        self._ou_step()
+        if not deterministic:
+            action = action + self.noise_std * self._white(2)
+        return action
+
+    # -- internals -------------------------------------------------------------------------
+    def _dead_reckon(self, obs: dict[str, np.ndarray]) -> None:
+        """Integrate the encoder speeds in ``obs`` (the operator's sense of the motion)."""
+        left, right = obs["wheel_speed"] * _V_MAX
+        v = 0.5 * (left + right)
+        self._th += (right - left) / WHEEL_SEPARATION * self.dt
+        self._x += v * math.cos(self._th) * self.dt
+        self._y += v * math.sin(self._th) * self.dt
+        if self.mode == "turn":
+            self._turned += abs(right - left) / WHEEL_SEPARATION * self.dt
+        self._trail.append((self._x, self._y))
+
+    def _jammed(self, d: np.ndarray) -> bool:
+        g = self.geom
+        self._close_steps = self._close_steps + 1 if d[g.front45].min() < 0.05 else 0
+        if self._close_steps >= int(round(1.0 / self.dt)):
+            return True
+        if len(self._trail) <= self.jam_steps:
+            return False
+        x0, y0 = self._trail[0]
+        return max(math.hypot(x - x0, y - y0) for x, y in self._trail) < self.jam_radius
+
+    def _start_escape(self, d: np.ndarray) -> None:
+        g = self.geom
+        self.mode = "back"
+        self.n_escapes += 1
+        self._escapes.append(self.steps)
+        self._timer = int(round(self._rng.uniform(0.6, 1.2) / self.dt))
+        self._turn_left = bool(d[g.left].sum() >= d[g.right].sum())
+        turn_round = len(self._escapes) == 3 and \
+            (self.steps - self._escapes[0]) * self.dt < 20.0
+        lo, hi = (150.0, 210.0) if turn_round else (60.0, 150.0)
+        self._turn_goal = math.radians(self._rng.uniform(lo, hi))
+        self._trail.clear()
+        self._close_steps = 0
+
+    def _decide(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        g = self.geom
+        d = g.metres(obs["ranges"])
+        trouble = obs["stalled"][0] > 0.5 or obs["bump"][0] > 0.5
+        if self.mode == "cruise":
+            if trouble or self._jammed(d):
+                self._start_escape(d)
+            else:
+                return self._cruise(d)
+        if self.mode == "back":
+            self._timer -= 1
+            if self._timer <= 0 or d[g.rear45].min() < 0.1:
+                self.mode = "turn"
+                self._turned = 0.0
+            else:
+                return _wheels(-self.back_speed, 0.0)
+        # turn in place
+        done = self._turned >= self._turn_goal and d[g.front30].min() > 0.5
+        if done or self._turned > 2 * math.pi:
+            self.mode = "cruise"
+            self._trail.clear()
+            return self._cruise(d)
+        omega = (1.0 if self._turn_left else -1.0) * 0.5 / _HALF_TRACK
+        return _wheels(0.0, omega)
+
+    def _cruise(self, d: np.ndarray) -> np.ndarray:
+        g = self.geom
+        front = float(d[g.front45].min())
+        v = self.cruise * min(max((front - 0.15) / (self.slow_distance - 0.15), 0.25), 1.0)
+        w2 = d[g.front90] ** 2
+        open_bearing = math.atan2(float(w2 @ g.sin[g.front90]), float(w2 @ g.cos[g.front90]))
+        w = np.clip(1.0 - d / self.avoid_distance, 0.0, None) ** 2
+        omega = self.k_open * open_bearing * self.cruise \
+            - self.k_avoid * float(w @ g.sin) * self.cruise + self._ou
+        return _wheels(v, omega)
+
+
+def make_wander_operator(env: gym.Env, **kwargs: Any) -> WanderTeacher:
+    """The teacher for ``Wander-v0``; ``kwargs`` go to :class:`WanderTeacher`."""
+    return WanderTeacher(env, **kwargs)
+
+
+def make_naive_controller(env: gym.Env, **kwargs: Any) -> NaiveAvoider:
+    """The naive reactive avoider for ``Wander-v0``; ``kwargs`` go to :class:`NaiveAvoider`."""
+    return NaiveAvoider(env, **kwargs)
