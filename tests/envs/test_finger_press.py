@@ -12,8 +12,7 @@ import pytest
 
 import sfm_envs  # noqa: F401  (registers the environments)
 from sfm_envs.envs.finger_press import FingerPressEnv
-from sfm_envs.finger_operators import PressOperator
-from sfm_envs.operators import make_operator
+from sfm_envs.operators import PressOperator, make_operator
 from sfm_envs.robots.finger import DOME_LINK
 
 ENV_ID = "sfm_envs/FingerPress-v0"
