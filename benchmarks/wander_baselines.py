@@ -8,8 +8,8 @@ simulated minutes each (default 20 x 5 min), runs
 * the **naive** reactive avoider (``make_naive_controller``), which never backs up,
 
 from the same start pose in each arena, and prints per-episode rows and the summary of
-``sfm_envs.metrics`` (definitions there: a jam starts at a stall or after 3 s within 0.15 m, and
-ends when the robot is 0.5 m away and not stalled).
+``sfm_envs.envs.wander.metrics`` (definitions there: a jam starts at a stall or after 3 s within
+0.15 m, and ends when the robot is 0.5 m away and not stalled).
 
 Usage: ``python benchmarks/wander_baselines.py [--arenas 20] [--minutes 5] [--quiet]``
 """
@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 import sfm_envs  # noqa: F401
-from sfm_envs.metrics import EpisodeMetrics, EpisodeRecorder, summarize
+from sfm_envs.envs.wander.metrics import EpisodeMetrics, EpisodeRecorder, summarize
 from sfm_envs.operators import make_naive_controller, make_operator
 
 ENV_ID = "sfm_envs/Wander-v0"

@@ -14,10 +14,10 @@ import pybullet
 import pytest
 
 import sfm_envs  # noqa: F401
-from sfm_envs.arenas import FINE, generate_arena
 from sfm_envs.assets import make_wander_robot_urdf as spec
 from sfm_envs.envs.wander import WanderEnv
-from sfm_envs.metrics import EpisodeRecorder, episode_metrics, summarize
+from sfm_envs.envs.wander.arena import FINE, generate_arena
+from sfm_envs.envs.wander.metrics import EpisodeRecorder, episode_metrics, summarize
 from sfm_envs.operators import NaiveAvoider, WanderTeacher, make_naive_controller, make_operator
 from sfm_envs.robots.wander_robot import MAX_WHEEL_SPEED, RAY_HEIGHT, RAY_START, WanderRobot
 from sfm_envs.sim import Simulation

@@ -1,4 +1,4 @@
-"""Episode metrics for ``sfm_envs/Wander-v0``: coverage, collisions, stalls, jams and escapes.
+"""Wander episode metrics (``sfm_envs/Wander-v0``): coverage, collisions, stalls, jams, escapes.
 
 Record an episode with :class:`EpisodeRecorder` (``record(info)`` after every ``env.step``), or
 pass the arrays to :func:`episode_metrics` directly.

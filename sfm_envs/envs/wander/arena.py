@@ -1,4 +1,4 @@
-"""Seeded arenas for ``sfm_envs/Wander-v0``: walls, boxes, corridors, corners, dead ends.
+"""The seeded Wander arenas of ``sfm_envs/Wander-v0``: walls, boxes, corridors, corners, dead ends.
 
 :func:`generate_arena` (pure numpy; same seed, same arena) returns an :class:`Arena`;
 :meth:`Arena.build` puts it into a :class:`~sfm_envs.sim.Simulation`.

@@ -1,8 +1,8 @@
 """``sfm_envs/Wander-v0``: a differential-drive robot wandering seeded arenas, with stalls and jams.
 
 The robot (:mod:`sfm_envs.robots.wander_robot`) is a Kobuki-sized round base with a ring of range
-sensors, wheel encoders and a bumper. Arenas (:mod:`sfm_envs.arenas`) hold walls, boxes, narrow
-corridors, corners, concave dead ends and light movable objects.
+sensors, wheel encoders and a bumper. Arenas (:mod:`sfm_envs.envs.wander.arena`) hold walls,
+boxes, narrow corridors, corners, concave dead ends and light movable objects.
 
 Action (``Box(-1, 1, (2,), float32)``, clipped)
     Left and right wheel speed targets as fractions of ``MAX_WHEEL_SPEED`` (14.3 rad/s, i.e.
@@ -60,7 +60,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sfm_envs.arenas import Arena, generate_arena
+from sfm_envs.envs.wander.arena import Arena, generate_arena
 from sfm_envs.robots.wander_robot import MAX_WHEEL_SPEED, WanderRobot
 from sfm_envs.sim import Simulation
 
