@@ -19,7 +19,7 @@ _ENVS = {
         {"task": "calibrate", "sensor_seed": 0, "control": "twist"},
     ),
     "sfm_envs/Wander-v0": (
-        "sfm_envs.envs.wander:WanderEnv",
+        "sfm_envs.envs.wander.env:WanderEnv",
         6000,  # 5 simulated minutes at 20 Hz
         {"n_rays": 16, "arena_seed": None},
     ),
