@@ -16,6 +16,8 @@ __all__ = [
     "NotFittedError",
     "UnidentifiableError",
     "CalibrationFileError",
+    "KnownLoadsFileError",
+    "TrialSetupError",
     "WeakRankGapWarning",
 ]
 
@@ -54,6 +56,14 @@ class NotFittedError(CalibrationError, AttributeError):
 
 class CalibrationFileError(CalibrationError):
     """A calibration file is missing, malformed or of an unknown version."""
+
+
+class KnownLoadsFileError(CalibrationError):
+    """A known-loads file (``.npz`` with ``Z``, ``F``, optional ``arm``) is missing or malformed."""
+
+
+class TrialSetupError(CalibrationError):
+    """The recorded trials do not fit the fit asked of them (arms, masses, references, gauges)."""
 
 
 class WeakRankGapWarning(UserWarning):

@@ -1,0 +1,27 @@
+"""The joining layer of sfm-toolkit: recorded datasets (``sfm_envs``) meet the algorithms.
+
+``calibration`` and ``primordial`` are pure numpy/scipy and never read datasets; ``sfm_envs``
+records and loads them and never imports the algorithms. The modules here join the two, one
+call from recorded Minari datasets to a result, for Python users; ``sfm_cli`` parses command-line
+arguments over them and formats their reports. (A skills module will join ``primordial`` here.)
+
+::
+
+    from sfm_toolkit import calibrate_datasets
+    result = calibrate_datasets(["sfm/puma-calibrate/scripted-v0"], method="sfm",
+                                known_loads="K.npz")
+    result.calibration          # calibration.Calibration
+    result.errors               # against the recorded true wrench (None without one)
+    print(result.report())
+"""
+
+from sfm_toolkit.calibrate import (
+    CalibrationResult,
+    SensorInfo,
+    calibrate_datasets,
+    load_groups,
+)
+from sfm_toolkit.calibrate_report import format_report
+
+__all__ = ["CalibrationResult", "SensorInfo", "calibrate_datasets", "format_report",
+           "load_groups"]
