@@ -41,8 +41,6 @@ delay whose fitted primitive predicts held-out actions best).
 
 from __future__ import annotations
 
-import os
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -160,11 +158,10 @@ class MatingOperator(DampingOperator):
         return K_d @ (w - self.w_ref), "twist"
 
 
-def mating_device(seed: int = 0, **kwargs: Any) -> Any:
-    """A recording device (``sfm_envs.recording.record(device=...)``) of :class:`MatingOperator`."""
+def mating_device(seed: int = 0, stochastic: bool = True, **kwargs: Any) -> Any:
+    """A recording device (``sfm_envs.recording.record(device=...)``) of :class:`MatingOperator`
+    (``stochastic``: with the operator's white command noise)."""
     from sfm_envs.teleop.base import ScriptedDevice
 
-    return lambda env: ScriptedDevice(env, operator=MatingOperator(env, seed=seed, **kwargs))
-
-
-_ = (os, Sequence)
+    return lambda env: ScriptedDevice(env, operator=MatingOperator(env, seed=seed, **kwargs),
+                                      deterministic=not stochastic)
