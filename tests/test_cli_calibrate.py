@@ -1,4 +1,5 @@
-"""``sfm-calibrate`` on real recorded datasets (PumaWrist-v0, scripted calibrate operator).
+"""``sfm-calibrate`` and its library call ``sfm_toolkit.calibrate_datasets`` on real recorded
+datasets (PumaWrist-v0, scripted calibrate operator).
 
 Three short datasets (800 steps = 16 s each) with the proof mass at the moment arms
 (0, 0, 0.1), (0.06, 0, 0.1) and (0, 0.06, 0.1) m. The operator sweeps faster than its default
@@ -26,11 +27,18 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from calibration import Calibration
+from calibration import (
+    Calibration,
+    CalibrationError,
+    DegenerateKnownLoadsError,
+    InsufficientExcitationError,
+    TrialSetupError,
+)
 from sfm_cli.calibrate import main, perturb_reference, save_known_loads
 from sfm_envs.operators import CalibrateOperator
 from sfm_envs.recording import calibration_trials, record
 from sfm_envs.teleop.base import ScriptedDevice
+from sfm_toolkit import CalibrationResult, calibrate_datasets
 
 ARMS = ([0.0, 0.0, 0.1], [0.06, 0.0, 0.1], [0.0, 0.06, 0.1])
 IDS = tuple(f"cli/arm{k}-v0" for k in range(3))
@@ -197,6 +205,66 @@ def test_ls_one_arm_is_3dof(data, tmp_path) -> None:
     assert report["diagnostics"]["torque_excitation"] < 1e-3  # measured 1.2e-6 N·m
     assert max(report["ground_truth"]["rmse"]) < 0.05  # measured 0.015 N
     assert _run(data, IDS[0], "--method", "ls", "--dof", "6") == 2
+
+
+# -- the one-liner (sfm_toolkit.calibrate_datasets) ----------------------------------------------
+def test_one_liner_sfm_6dof(data) -> None:
+    result = calibrate_datasets(list(IDS), method="sfm", known_loads=data.known6,
+                                data_path=data.path)
+    assert isinstance(result, CalibrationResult) and result.dof == 6
+    cal = result.calibration
+    assert isinstance(cal, Calibration) and cal.axes == ("fx", "fy", "fz", "tx", "ty", "tz")
+    # errors recomputed here from the recorded true wrench, not taken from the result
+    Z = np.vstack([t.Z for t in data.trials])
+    W = np.vstack([t.wrench for t in data.trials])
+    err = np.sqrt(np.mean((cal.apply(Z) - W) ** 2, axis=0))
+    np.testing.assert_allclose(result.errors["rmse"], err, rtol=1e-9)
+    assert err[:3].max() < 0.15 and err[3:].max() < 0.015, err  # as the CLI: 0.062 N, 0.0057 N·m
+    assert [g.n for g in result.groups] == [len(t.Z) for t in data.trials]
+    np.testing.assert_allclose(result.groups[1].load_arm, [0.06 / 1.1, 0.0, 0.103 / 1.1])
+    assert result.diagnostics["known_loads_per_trial"] == [6, 6, 6]
+    text = result.report()
+    assert text.startswith("calibrate_datasets: shape from motion") and "% of FS" in text
+    rep = result.to_dict()
+    assert rep["dof"] == 6 and rep["ground_truth"] == result.errors
+    json.dumps(rep)  # plain data
+    # the known loads as arrays instead of a file give the same calibration
+    with np.load(data.known6) as k:
+        again = calibrate_datasets(IDS, "sfm", known_loads=(k["Z"], k["F"], k["arm"]),
+                                   data_path=data.path)
+    np.testing.assert_array_equal(again.calibration.matrix_, cal.matrix_)
+
+
+def test_one_liner_sfm_3dof_and_ls(data) -> None:
+    free = calibrate_datasets(IDS[0], data_path=data.path)  # one id, method "sfm" by default
+    assert free.calibration.frame == "arbitrary" and free.dof == 3
+    assert any("ARBITRARY frame" in n for n in free.notes)
+    from calibration.metrics import frame_free_rmse
+
+    t = data.trials[0]
+    ff = frame_free_rmse(free.calibration.apply(t.Z), t.wrench[:, :3])
+    assert ff == pytest.approx(free.errors["frame_free_rmse"], rel=1e-9) and ff < 0.05
+    ls = calibrate_datasets(IDS, method="ls", reference_error_deg=1.0, mass_error=0.01, seed=3,
+                            data_path=data.path)
+    assert ls.dof == 6 and ls.calibration.metadata["reference"]["mass_error"] == 0.01
+    assert 0.07 < ls.errors["force_magnitude_error_mean"] < 0.14  # +1 % of 10.8 N
+
+
+def test_one_liner_errors_are_calibration_errors(data) -> None:
+    with pytest.raises(TrialSetupError, match="needs known loads"):
+        calibrate_datasets(IDS, "sfm", data_path=data.path)
+    with pytest.raises(InsufficientExcitationError, match="2 distinct moment arms"):
+        calibrate_datasets(IDS[:2], "sfm", data_path=data.path)
+    with pytest.raises(DegenerateKnownLoadsError, match="holds only at its own arm"):
+        calibrate_datasets(IDS[0], "sfm", known_loads=data.known6, data_path=data.path)
+    with pytest.raises(TrialSetupError, match="repeat a dataset"):
+        calibrate_datasets([IDS[0], IDS[0]], "ls", data_path=data.path)
+    with pytest.raises(CalibrationError, match="method='fit'"):
+        calibrate_datasets(IDS, "fit", data_path=data.path)
+    with pytest.raises(CalibrationError, match="apply to method='ls' only"):
+        calibrate_datasets(IDS, "sfm", mass_error=0.01, data_path=data.path)
+    with pytest.raises(CalibrationError, match="a .npz path or a tuple"):
+        calibrate_datasets(IDS[0], "sfm", known_loads={"Z": 1}, data_path=data.path)
 
 
 # -- files and bad input -------------------------------------------------------------------------
