@@ -219,19 +219,40 @@ class KeyMapper:
         self._targets[list(keymap.targets)] = True
         #: the command ``c`` of the last update (n_commands,)
         self.command = np.zeros(keymap.n_commands)
+        self._down: set[int] = set()  # keys down at the last update (see _presses)
 
     def reset(self) -> None:
         """A new episode: clear the end request and the set-points (the gain is kept)."""
         self.end_episode = False
         self.command = np.zeros(self.keymap.n_commands)
 
+    def _presses(self, events: Mapping[int, int]) -> set[int]:
+        """Keys pressed since the last update, even when PyBullet lost the press flag.
+
+        The GUI hands its key states over once per rendered frame and a newer state replaces
+        the older one, so between two polls a tap can arrive as ``KEY_WAS_RELEASED`` alone (its
+        ``KEY_WAS_TRIGGERED`` overwritten) and a press as ``KEY_IS_DOWN`` alone. Measured under
+        Xvfb with 20 Hz polling: Enter came as 4 (released) and the episode did not end. So a
+        press is ``KEY_WAS_TRIGGERED``, or any state of a key that was not down at the last poll;
+        a key stays "down" while PyBullet reports it with ``KEY_IS_DOWN`` (it drops released
+        keys from the next poll), and that survives :meth:`reset`, so an Enter released after
+        the episode it ended does not end the next one.
+        """
+        pressed = {code for code, state in events.items()
+                   if state & KEY_WAS_TRIGGERED
+                   or (code not in self._down and state & (KEY_IS_DOWN | KEY_WAS_RELEASED))}
+        self._down = {code for code, state in events.items() if state & KEY_IS_DOWN}
+        return pressed
+
     def update(self, events: Mapping[int, int]) -> np.ndarray:
         """The action ``(action_dim,)`` float32 for one ``getKeyboardEvents()`` dictionary."""
         def down(code: int) -> bool:
             return bool(events.get(code, 0) & KEY_IS_DOWN)
 
+        pressed = self._presses(events)
+
         def triggered(code: int) -> bool:
-            return bool(events.get(code, 0) & KEY_WAS_TRIGGERED)
+            return code in pressed
 
         if any(triggered(k) for k in PLUS_KEYS):
             self.gain = min(GAIN_MAX, self.gain * GAIN_STEP)

@@ -91,6 +91,37 @@ def test_wander_drive_keys(envs):
     assert "Up/w" in keymap_for(envs[WANDER]).describe()
 
 
+def test_presses_whose_trigger_flag_pybullet_lost_still_count(envs):
+    # PyBullet's GUI keeps only the newest state of a key per rendered frame: under Xvfb an
+    # Enter tap reached a 20 Hz poll as KEY_WAS_RELEASED alone (tests/gui shows it for real)
+    m = KeyMapper(keymap_for(envs[WANDER]))
+    m.update({B3G_RETURN: KEY_WAS_RELEASED})
+    assert m.end_episode  # a release of a key not seen down is a whole tap
+    m.reset()
+    m.update({})
+    m.update({B3G_RETURN: HELD})  # a press seen only as "down" (trigger overwritten)
+    assert m.end_episode
+    m.reset()
+    m.update({B3G_RETURN: HELD})  # still the same press, held across the reset
+    m.update({B3G_RETURN: KEY_WAS_RELEASED})  # and its release: the new episode goes on
+    assert not m.end_episode
+    m.update({B3G_RETURN: PRESSED})
+    m.reset()
+    m.update({B3G_RETURN: KEY_WAS_RELEASED})  # release of the press that ended the last one
+    assert not m.end_episode
+    m.update({B3G_RETURN: KEY_WAS_TRIGGERED | KEY_WAS_RELEASED})  # a tap within one frame
+    assert m.end_episode
+    # gain keys: one press, however its flags arrive, is one step of x1.25
+    m = KeyMapper(keymap_for(envs[WANDER]))
+    for states in ([PRESSED, HELD, HELD, KEY_WAS_RELEASED], [HELD, HELD, KEY_WAS_RELEASED],
+                   [KEY_WAS_RELEASED], [KEY_WAS_TRIGGERED | KEY_WAS_RELEASED]):
+        g = m.gain
+        for st in states:
+            m.update({ord("+"): st})
+        assert m.gain == pytest.approx(min(1.0, g * 1.25))
+        m.update({})
+
+
 def test_finger_keys_rate_force_and_target_angles(envs):
     m = KeyMapper(keymap_for(envs[FINGER]))
     out = m.update(held("w", "a"))
