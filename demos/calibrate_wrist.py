@@ -44,6 +44,7 @@ from calibration.metrics import (
     table1,
 )
 from calibration.model import jsonable
+from calibration.trials import load_centre_of_mass
 
 G = 9.81
 SMOOTH_WINDOW = 25  # samples (0.5 s at 50 Hz) averaged for the Table-1 "acc"
@@ -126,11 +127,12 @@ def gravity_in_sensor(q: np.ndarray) -> np.ndarray:
 
 def tool_side(mass: float, arm: tuple[float, float, float]) -> tuple[float, np.ndarray]:
     """Mass (kg) and centre of mass (3,) m of everything beyond the sensor: the adapter plate and
-    the proof mass, from their known dimensions (what a user computes for the moment arm)."""
-    from sfm_envs.assets import make_puma_urdf as spec
+    the proof mass, from their known masses and positions (what a user computes for the moment
+    arm; ``sfm-calibrate`` computes it the same way)."""
+    from sfm_envs.assets.make_puma_urdf import ADAPTER_COM, ADAPTER_MASS
 
-    m, com, _ = spec.tool_inertial(mass, arm)
-    return float(m), np.asarray(com, dtype=float)
+    return load_centre_of_mass(mass, np.asarray(arm, dtype=float), ADAPTER_MASS,
+                               np.asarray(ADAPTER_COM, dtype=float))
 
 
 # ------------------------------------------------------------------------------------------
