@@ -238,3 +238,19 @@ def test_fit_ls_groups_needs_the_wrench(session) -> None:
     with pytest.raises(TrialSetupError, match="reference wrench of every sample"):
         fit_ls_groups(bare)
     assert ground_truth_errors(fit_ls_groups(groups).calibration, bare) is None
+
+
+def test_calibration_imports_no_simulator_or_datasets() -> None:
+    """calibration stays pure numpy/scipy: importing all of it loads no PyBullet, Minari or
+    sfm_envs (checked in a fresh interpreter)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, calibration, calibration.trials, calibration.known_loads, "
+            "calibration.trial_fits, calibration.collaborative\n"
+            "bad = sorted({m.split('.')[0] for m in sys.modules} & "
+            "{'pybullet', 'minari', 'sfm_envs', 'gymnasium', 'h5py'})\n"
+            "print(bad)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "[]", out.stdout
