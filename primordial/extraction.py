@@ -1,0 +1,150 @@
+"""``SkillExtractor``: sensorimotor primitives from unlabelled, switching demonstrations.
+
+Pipeline (symbols as in :mod:`primordial.data` and :mod:`primordial.segmentation`):
+
+1. Validate and flatten the demonstrations ``[S_i (T_i, d_s)]``, ``[A_i (T_i, d_a)]``; scale each
+   channel by its robust spread ``σ`` (:func:`primordial.data.robust_scale`; constant channels get
+   ``σ = 1`` and are reported); delay-embed ``φ_t = [s_(t-l)]``.
+2. Segment the scaled ``[φ, a, 1]`` steps without labels (:func:`primordial.segmentation.segment`):
+   local window fits, greedy cover by cross-window scores, Viterbi with a switch penalty and TLS
+   refits until the labels stop changing, BIC merges. The number of primitives and each one's rank
+   come from the data; the evidence is in ``diagnostics_``.
+3. Refit each primitive on its steps by TLS through :func:`calibration.factorization.factorize`
+   (:func:`primordial.primitive.fit_primitive`), in input units.
+4. Novelty thresholds ``τ_k`` from the window-averaged training scores, and the observation-only
+   gate (:class:`primordial.gate.ObservationGate`) on the training labels.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from primordial.data import as_demonstrations, delay_embed, normalize_lags, robust_scale
+from primordial.exceptions import NotFittedError, PrimordialError
+from primordial.gate import ObservationGate
+from primordial.library import PrimitiveLibrary
+from primordial.primitive import fit_primitive
+from primordial.recognition import NOVELTY_QUANTILE, novelty_thresholds
+from primordial.segmentation import default_window, segment
+
+__all__ = ["SkillExtractor"]
+
+
+class SkillExtractor:
+    """Extract a :class:`PrimitiveLibrary` from demonstrations (scikit-learn style).
+
+    Parameters
+    ----------
+    obs_keys: keys of dict observations to use, in this order (default: all, sorted).
+    lags: ``int k`` -> delays ``0..k``; or the list of delays (default 0: ``φ_t = s_t``).
+    window: local-fit window ``w`` in steps (default ``max(3 (d_f + 1), 20)``).
+    switch_penalty: ``λ`` of the DP, in ``-2 log`` likelihood units, or ``"bic"`` (``log N``).
+    novelty_quantile: quantile of window-averaged training scores that sets ``τ_k``.
+    max_iter: DP/refit iterations per number of primitives.
+
+    Fitted attributes
+    -----------------
+    library_: :class:`PrimitiveLibrary`.
+    labels_: list of ``(T_i,)`` int arrays, the primitive of each training step.
+    diagnostics_: dict: ``channel_scale``, ``constant_channels``, ``segmentation`` (window,
+        greedy clusters, DP iterations, merges, ``bic_path`` = BIC per number of primitives along
+        the greedy merge path: the evidence for ``n_primitives``), ``primitives`` (per primitive:
+        rank, singular values, gap, residual rms, n_samples), ``fit_seconds``.
+    """
+
+    def __init__(
+        self,
+        *,
+        obs_keys: Sequence[str] | None = None,
+        lags: int | Sequence[int] = 0,
+        window: int | None = None,
+        switch_penalty: float | str = "bic",
+        novelty_quantile: float = NOVELTY_QUANTILE,
+        max_iter: int = 20,
+    ) -> None:
+        self.obs_keys = obs_keys
+        self.lags = lags
+        self.window = window
+        self.switch_penalty = switch_penalty
+        self.novelty_quantile = novelty_quantile
+        self.max_iter = max_iter
+
+    def fit(self, observations: Any, actions: Any = None) -> SkillExtractor:
+        """Fit on lists of ``(T_i, d_s)`` / ``(T_i, d_a)`` arrays (or dicts of arrays), or on
+        recorded episodes (objects with ``.actions`` and ``.sensors``/``.observations``)."""
+        t0 = time.perf_counter()
+        lags = normalize_lags(self.lags)
+        S_list, A_list, keys, dims = as_demonstrations(observations, actions, self.obs_keys)
+        d_s, d_a = S_list[0].shape[1], A_list[0].shape[1]
+        d_f = d_s * len(lags)
+        n_total = sum(S.shape[0] for S in S_list)
+        if n_total < 3 * (d_f + d_a):
+            raise PrimordialError(
+                f"{n_total} steps are too few for {d_f} features and {d_a} actions; record at "
+                f"least {3 * (d_f + d_a)} (better: tens of steps per parameter)."
+            )
+        s_scale, s_const = robust_scale(np.concatenate(S_list))
+        a_scale, a_const = robust_scale(np.concatenate(A_list))
+        if np.all(a_const):
+            raise PrimordialError("every action channel is constant: nothing to learn.")
+        f_scale = np.tile(s_scale, len(lags))
+        F_list = [delay_embed(S, lags) for S in S_list]
+        window = default_window(d_f) if self.window is None else int(self.window)
+        if window <= d_f + 1:
+            raise PrimordialError(f"window={window} must exceed d_f + 1 = {d_f + 1}.")
+        if self.switch_penalty == "bic":
+            penalty = float(np.log(n_total))
+        else:
+            penalty = float(self.switch_penalty)
+            if not np.isfinite(penalty) or penalty < 0:
+                raise PrimordialError(f"switch_penalty={self.switch_penalty!r}: use >= 0 or 'bic'.")
+        scale = np.concatenate([f_scale, a_scale])
+        Xts = [np.concatenate([np.concatenate([F, A], 1) / scale, np.ones((F.shape[0], 1))], 1)
+               for F, A in zip(F_list, A_list, strict=True)]
+        labels, _, seg_diag = segment(Xts, d_f, window, penalty, self.max_iter)
+        k = max(int(z.max()) for z in labels) + 1
+        Fc, Ac = np.concatenate(F_list), np.concatenate(A_list)
+        zc = np.concatenate(labels)
+        layout = {"lags": lags, "obs_keys": keys, "obs_dims": dims, "d_s": d_s}
+        prims = [fit_primitive(Fc[zc == c], Ac[zc == c], f_scale, a_scale, **layout)
+                 for c in range(k)]
+        own = [np.take_along_axis(np.stack([p.mahalanobis(F, A) / d_a for p in prims], 1),
+                                  z[:, None], 1)[:, 0]
+               for F, A, z in zip(F_list, A_list, labels, strict=True)]
+        tau = novelty_thresholds(own, labels, k, window, self.novelty_quantile)
+        gate = ObservationGate.fit(F_list, labels, k, f_scale) if k > 1 else None
+        names = (list(keys) if keys is not None else None)
+        self.library_ = PrimitiveLibrary(
+            prims, obs_keys=names, obs_dims=dims, lags=lags, feature_scale=f_scale,
+            action_scale=a_scale, thresholds=tau, switch_penalty=penalty, window=window,
+            gate_model=gate, metadata={"n_steps": n_total, "n_sequences": len(S_list)},
+        )
+        self.labels_ = labels
+        self.diagnostics_ = {
+            "n_primitives": k,
+            "channel_scale": {"observations": s_scale, "actions": a_scale},
+            "constant_channels": {"observations": np.flatnonzero(s_const).tolist(),
+                                  "actions": np.flatnonzero(a_const).tolist()},
+            "segmentation": seg_diag,
+            "primitives": [{"rank": p.rank_, "singular_values": p.singular_values_,
+                            "gap": p.gap_, "residual_rms": p.residual_rms_,
+                            "n_samples": p.n_samples_, "noise_std": p.noise_std_,
+                            "novelty_threshold": float(t)} for p, t in zip(prims, tau,
+                                                                           strict=True)],
+            "fit_seconds": time.perf_counter() - t0,
+        }
+        return self
+
+    def _check(self) -> None:
+        if not hasattr(self, "library_"):
+            raise NotFittedError("This SkillExtractor is not fitted yet; call fit(...) first.")
+
+    def predict(self, observations: Any, actions: Any) -> Any:
+        """Labels of new demonstrations (``library_.recognize(...).labels``)."""
+        self._check()
+        seg = self.library_.recognize(observations, actions)
+        return [s.labels for s in seg] if isinstance(seg, list) else seg.labels

@@ -1,0 +1,127 @@
+"""Run-time choice of the primitive from observations alone: a sticky-HMM forward filter.
+
+Symbols: scaled features ``u_t = φ_t / σ_φ (d_f,)``; per primitive ``k`` a Gaussian
+``N(μ_k, Σ_k)`` fitted on the training steps labelled ``k`` (``Σ_k`` plus ``ε I`` in scaled
+units, so quiet or constant channels stay well-posed); prior ``π_k`` = training frequencies;
+transitions ``P(z_t = j | z_(t-1) = i) = ρ`` if ``i = j`` else ``(1 - ρ)/(K - 1)``, with the stay
+probability ``ρ`` from the training switch rate. The forward filter
+``α_t ∝ N(u_t; μ, Σ) ⊙ (Pᵀ α_(t-1))`` is causal: the choice at ``t`` uses ``φ_≤t`` only, the
+actions never.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from scipy.special import logsumexp
+
+__all__ = ["ObservationGate"]
+
+#: Variance added to each scaled feature's covariance (scaled spread = 1).
+GATE_RIDGE = 1e-3
+
+
+class ObservationGate:
+    """Per-primitive Gaussians of the scaled features and a sticky HMM forward filter.
+
+    Attributes: ``means (K, d_f)``, ``covs (K, d_f, d_f)`` (scaled units), ``log_prior (K,)``,
+    ``stay`` (ρ), ``scale (d_f,)`` (the feature divisors ``σ_φ``).
+    """
+
+    def __init__(self, means: np.ndarray, covs: np.ndarray, log_prior: np.ndarray,
+                 stay: float, scale: np.ndarray) -> None:
+        self.means = np.asarray(means, dtype=np.float64)
+        self.covs = np.asarray(covs, dtype=np.float64)
+        self.log_prior = np.asarray(log_prior, dtype=np.float64)
+        self.stay = float(stay)
+        self.scale = np.asarray(scale, dtype=np.float64)
+        k = self.means.shape[0]
+        self._chol = np.linalg.cholesky(self.covs)
+        d = self.means.shape[1]
+        self._lognorm = (-np.sum(np.log(np.diagonal(self._chol, axis1=1, axis2=2)), axis=1)
+                         - 0.5 * d * np.log(2 * np.pi))
+        off = (1.0 - self.stay) / (k - 1) if k > 1 else 0.0
+        self._logP = np.log(np.where(np.eye(k, dtype=bool), self.stay if k > 1 else 1.0,
+                                     max(off, 1e-300)))
+
+    @property
+    def n_primitives(self) -> int:
+        return self.means.shape[0]
+
+    @classmethod
+    def fit(cls, features: Sequence[np.ndarray], labels: Sequence[np.ndarray], n_primitives: int,
+            scale: np.ndarray) -> ObservationGate:
+        """Fit on raw features ``[Φ_i (T_i, d_f)]`` with training labels ``[z_i (T_i,)]``."""
+        U = np.concatenate(features) / scale
+        z = np.concatenate(labels)
+        d = U.shape[1]
+        means = np.zeros((n_primitives, d))
+        covs = np.zeros((n_primitives, d, d))
+        counts = np.zeros(n_primitives)
+        for k in range(n_primitives):
+            Uk = U[z == k]
+            counts[k] = Uk.shape[0]
+            if Uk.shape[0] == 0:
+                means[k], covs[k] = U.mean(0), np.cov(U.T).reshape(d, d)
+            else:
+                means[k] = Uk.mean(0)
+                D = Uk - means[k]
+                covs[k] = D.T @ D / max(Uk.shape[0], 1)
+            covs[k] += GATE_RIDGE * np.eye(d)
+        n_switch = sum(int(np.sum(zi[1:] != zi[:-1])) for zi in labels)
+        stay = float(np.clip(1.0 - (n_switch + 1) / z.size, 0.5, 0.999))
+        prior = (counts + 1.0) / (counts.sum() + n_primitives)
+        return cls(means, covs, np.log(prior), stay, scale)
+
+    def log_likelihood(self, F: np.ndarray) -> np.ndarray:
+        """``log N(u_t; μ_k, Σ_k)`` ``(T, K)`` for raw features ``F (T, d_f)``."""
+        U = np.atleast_2d(F) / self.scale
+        out = np.empty((U.shape[0], self.n_primitives))
+        for k in range(self.n_primitives):
+            W = np.linalg.solve(self._chol[k], (U - self.means[k]).T)
+            out[:, k] = self._lognorm[k] - 0.5 * np.einsum("ij,ij->j", W, W)
+        return out
+
+    def initial_state(self) -> np.ndarray:
+        """``log α_(-1) (K,)``: the prior, before any observation."""
+        return self.log_prior.copy()
+
+    def step(self, log_alpha: np.ndarray | None, F: np.ndarray) -> np.ndarray:
+        """One filter step for a batch: ``log α (B, K)`` from the previous ``(B, K)`` (``None``
+        = episode start: the prior) and features ``F (B, d_f)``."""
+        ll = self.log_likelihood(F)
+        if log_alpha is None:
+            pred = np.broadcast_to(self.log_prior, ll.shape)
+        else:
+            pred = logsumexp(log_alpha[:, :, None] + self._logP[None], axis=1)
+        a = pred + ll
+        return a - logsumexp(a, axis=1, keepdims=True)
+
+    def filter(self, F: np.ndarray) -> np.ndarray:
+        """Filtered posteriors ``P(z_t | φ_≤t) (T, K)`` of one sequence ``F (T, d_f)``."""
+        lik = self.log_likelihood(F)
+        lik = np.exp(lik - lik.max(axis=1, keepdims=True))
+        P = np.exp(self._logP)
+        out = np.empty_like(lik)
+        alpha = np.exp(self.log_prior)
+        for t in range(lik.shape[0]):
+            alpha = lik[t] * (alpha @ P if t else alpha)
+            total = alpha.sum()
+            alpha = alpha / total if total > 0 else np.exp(self.log_prior)
+            out[t] = alpha
+        return out
+
+    def predict(self, F: np.ndarray) -> np.ndarray:
+        """Most probable primitive ``(T,)`` at each step, causally."""
+        return np.argmax(self.filter(F), axis=1)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"means": self.means.tolist(), "covs": self.covs.tolist(),
+                "log_prior": self.log_prior.tolist(), "stay": self.stay,
+                "scale": self.scale.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ObservationGate:
+        return cls(d["means"], d["covs"], d["log_prior"], d["stay"], d["scale"])

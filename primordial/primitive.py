@@ -1,0 +1,272 @@
+"""``Primitive``: a linear sensorimotor map ``a = K φ + b`` fitted by total least squares.
+
+Symbols: features ``φ (d_f,)`` (the observation ``s (d_s,)`` and its delayed copies, see
+:mod:`primordial.data`), action ``a (d_a,)``, controller ``K (d_a, d_f)``, offset ``b (d_a,)``,
+residual covariance ``Σ (d_a, d_a)``. All in the units of the inputs.
+
+The fit (:func:`fit_primitive`) stacks channel-scaled ``x = [φ / σ_φ; a / σ_a] (p = d_f + d_a,)``,
+centres it and takes the top-``r`` right singular vectors ``V_r = [V_φ; V_a] (p, r)`` from
+:func:`calibration.factorization.factorize`: the data lie near the affine subspace
+``x̄ + span V_r``, a graph over the ``r`` excited feature directions, so ``K̃ = V_a V_φ⁺`` and
+``b̃ = ā − K̃ φ̄`` (scaled), then ``K = D_a K̃ D_φ⁻¹``. Only the excited directions
+``range(D_φ V_φ)`` are determined: ``K`` is zero on their complement (the minimum-norm choice in
+scaled units) and ``excited_directions_`` reports them. The rank ``r`` is the largest
+singular-value gap among the first ``d_f`` (the action block adds no dimension of its own).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections import deque
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from calibration.factorization import choose_rank, factorize, gram_moments
+from primordial.data import delay_embed, flatten_observations
+from primordial.exceptions import PrimordialError
+
+__all__ = ["Primitive", "fit_primitive", "tls_from_moments", "COV_FLOOR"]
+
+#: Floor on the residual variance in scaled units (channel spread = 1), so noise-free data stay
+#: well-posed for Mahalanobis scores.
+COV_FLOOR = 1e-8
+
+#: A rank whose feature block ``V_φ`` has a singular value below this is not a graph over the
+#: features (a direction of pure action noise): the rank is lowered.
+MIN_GRAPH_SV = 0.05
+
+
+def tls_from_moments(
+    mean: np.ndarray, scatter: np.ndarray, d_f: int, rank: int | None = None
+) -> dict[str, Any]:
+    """TLS controller in scaled units from ``x̄ (p,)`` and the centred scatter ``(p, p)``.
+
+    Returns ``K (d_a, d_f)``, ``b (d_a,)``, ``rank``, ``basis V_r (p, r)``, ``sv (p,)`` (square
+    roots of the scatter's eigenvalues, descending).
+    """
+    evals, evecs = np.linalg.eigh(scatter)
+    order = np.argsort(evals)[::-1]
+    sv = np.sqrt(np.clip(evals[order], 0.0, None))
+    V = evecs[:, order]
+    r = choose_rank(sv, max_rank=d_f) if rank is None else int(rank)
+    while r > 1 and np.linalg.svd(V[:d_f, :r], compute_uv=False)[-1] < MIN_GRAPH_SV:
+        r -= 1
+    Vr = V[:, :r]
+    K = Vr[d_f:] @ np.linalg.pinv(Vr[:d_f])
+    b = mean[d_f:] - K @ mean[:d_f]
+    return {"K": K, "b": b, "rank": r, "basis": Vr, "sv": sv}
+
+
+def fit_primitive(
+    F: np.ndarray,
+    A: np.ndarray,
+    feature_scale: np.ndarray,
+    action_scale: np.ndarray,
+    **layout: Any,
+) -> Primitive:
+    """Fit one primitive on its steps: ``F (n, d_f)``, ``A (n, d_a)`` in input units.
+
+    ``feature_scale (d_f,)`` and ``action_scale (d_a,)`` are the channel divisors ``σ``;
+    ``layout`` (lags, obs_keys, obs_dims, d_s) is passed to :class:`Primitive`.
+    """
+    n, d_f = F.shape
+    if n < 3:
+        raise PrimordialError(f"a primitive needs at least 3 steps, got {n}.")
+    scale = np.concatenate([feature_scale, action_scale])
+    Z = np.concatenate([F, A], axis=1) / scale
+    gram, mean = gram_moments(Z, center=True)
+    tls = tls_from_moments(mean, gram, d_f)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fac = factorize(Z, rank=tls["rank"], center=True, method="gram", check_finite=False)
+    Vr = fac.basis
+    r = fac.rank
+    Ks = Vr[d_f:] @ np.linalg.pinv(Vr[:d_f])
+    bs = fac.mean[d_f:] - Ks @ fac.mean[:d_f]
+    R = Z[:, d_f:] - Z[:, :d_f] @ Ks.T - bs
+    cov_s = R.T @ R / n + COV_FLOOR * np.eye(A.shape[1])
+    K = action_scale[:, None] * Ks / feature_scale[None, :]
+    b = action_scale * bs
+    cov = action_scale[:, None] * cov_s * action_scale[None, :]
+    q, _ = np.linalg.qr(feature_scale[:, None] * Vr[:d_f])
+    return Primitive(
+        K, b, cov, excited_directions=q.T, rank=r, singular_values=fac.singular_values,
+        gap=fac.gap, n_samples=n, noise_std=fac.diagnostics["noise_std"], **layout,
+    )
+
+
+class Primitive:
+    """``a = K φ + b`` with residual covariance ``Σ``; SB3-style ``predict``.
+
+    Attributes
+    ----------
+    K_: ``(d_a, d_f)``; with ``lags=(0,)`` ``d_f = d_s``, else one ``d_s`` block per delay.
+    b_: ``(d_a,)``.
+    residual_cov_: ``Σ (d_a, d_a)`` of ``a - K φ - b`` on the training steps.
+    residual_rms_: ``(d_a,)``, ``sqrt(diag Σ)``.
+    excited_directions_: ``(r, d_f)`` orthonormal rows spanning the feature directions the data
+        excited (input units); ``K_`` is determined only on them.
+    rank_, singular_values_ ``(p,)`` (scaled, centred ``[φ, a]``), gap_ ``σ_r/σ_(r+1)``,
+    n_samples_, noise_std_ (per scaled channel, from the discarded singular values).
+    """
+
+    def __init__(
+        self,
+        K: np.ndarray,
+        b: np.ndarray,
+        residual_cov: np.ndarray,
+        *,
+        lags: Sequence[int] = (0,),
+        obs_keys: Sequence[str] | None = None,
+        obs_dims: Sequence[int] | None = None,
+        d_s: int | None = None,
+        excited_directions: np.ndarray | None = None,
+        rank: int | None = None,
+        singular_values: np.ndarray | None = None,
+        gap: float = float("nan"),
+        n_samples: int = 0,
+        noise_std: float = float("nan"),
+    ) -> None:
+        self.K_ = np.array(K, dtype=np.float64)
+        self.b_ = np.array(b, dtype=np.float64).reshape(-1)
+        self.residual_cov_ = np.array(residual_cov, dtype=np.float64)
+        d_a, d_f = self.K_.shape
+        self.lags = tuple(int(v) for v in lags)
+        self.obs_keys = None if obs_keys is None else tuple(obs_keys)
+        self.obs_dims = None if obs_dims is None else tuple(int(v) for v in obs_dims)
+        self.d_s = d_f // len(self.lags) if d_s is None else int(d_s)
+        if self.b_.shape != (d_a,) or self.residual_cov_.shape != (d_a, d_a):
+            raise PrimordialError(
+                f"K {self.K_.shape}, b {self.b_.shape} and residual_cov "
+                f"{self.residual_cov_.shape} do not match: expected (d_a, d_f), (d_a,), (d_a, d_a)."
+            )
+        if self.d_s * len(self.lags) != d_f:
+            raise PrimordialError(
+                f"K has {d_f} columns but d_s={self.d_s} with {len(self.lags)} lags needs "
+                f"{self.d_s * len(self.lags)}."
+            )
+        if self.obs_dims is not None and sum(self.obs_dims) != self.d_s:
+            raise PrimordialError(f"obs_dims {self.obs_dims} do not sum to d_s={self.d_s}.")
+        self.excited_directions_ = (np.eye(d_f) if excited_directions is None
+                                    else np.array(excited_directions, dtype=np.float64))
+        self.rank_ = int(self.excited_directions_.shape[0]) if rank is None else int(rank)
+        self.singular_values_ = (np.zeros(0) if singular_values is None
+                                 else np.array(singular_values, dtype=np.float64))
+        self.gap_ = float(gap)
+        self.n_samples_ = int(n_samples)
+        self.noise_std_ = float(noise_std)
+        self._history: deque | None = None
+        self._chol = np.linalg.cholesky(self.residual_cov_)
+
+    @property
+    def d_a(self) -> int:
+        return self.K_.shape[0]
+
+    @property
+    def d_f(self) -> int:
+        return self.K_.shape[1]
+
+    @property
+    def residual_rms_(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.residual_cov_))
+
+    def __repr__(self) -> str:
+        return (f"Primitive(d_a={self.d_a}, d_f={self.d_f}, rank={self.rank_}, lags={self.lags}, "
+                f"n_samples={self.n_samples_})")
+
+    # -- features ---------------------------------------------------------------------------
+    def features(self, observations: Any) -> np.ndarray:
+        """``Φ (T, d_f)`` of one observation sequence (dict of ``(T, ...)`` or ``(T, d_s)``)."""
+        S = flatten_observations(observations, self.obs_keys, self.obs_dims, "observations")
+        if S.shape[1] != self.d_s:
+            raise PrimordialError(
+                f"observations have {S.shape[1]} channels; this primitive needs d_s={self.d_s}."
+            )
+        return delay_embed(S, self.lags)
+
+    def predict_features(self, F: np.ndarray) -> np.ndarray:
+        """``A (T, d_a) = Φ Kᵀ + b`` for features ``Φ (T, d_f)``."""
+        return F @ self.K_.T + self.b_
+
+    def mahalanobis(self, F: np.ndarray, A: np.ndarray) -> np.ndarray:
+        """``m_t = r_tᵀ Σ⁻¹ r_t (T,)`` of the residuals ``r = a - K φ - b``."""
+        R = A - self.predict_features(F)
+        W = np.linalg.solve(self._chol, R.T)
+        return np.einsum("ij,ij->j", W, W)
+
+    def score(self, observations: Any, actions: np.ndarray) -> np.ndarray:
+        """Per-step ``m_t / d_a (T,)`` (about 1 on data this primitive explains)."""
+        A = np.asarray(actions, dtype=np.float64).reshape(-1, self.d_a)
+        return self.mahalanobis(self.features(observations), A) / self.d_a
+
+    def _is_single(self, obs: Any) -> bool:
+        if isinstance(obs, Mapping):
+            dims = self.obs_dims or ()
+            return all(np.ndim(obs[k]) <= 1 and np.size(obs[k]) == d
+                       for k, d in zip(self.obs_keys or (), dims, strict=False))
+        return np.ndim(obs) == 1
+
+    def predict(
+        self,
+        obs: Any,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
+        """SB3-style: one observation -> ``(a (d_a,), None)``; a sequence ``(T, ...)`` ->
+        ``(A (T, d_a), None)``.
+
+        A single observation goes through a history buffer of the last ``max(lags)``
+        observations (reset by a truthy ``episode_start`` and filled with the first observation
+        after a reset); a sequence is delay-embedded on its own. ``deterministic`` is accepted
+        for SB3 compatibility: the primitive's action is its mean.
+        """
+        if not self._is_single(obs):
+            return self.predict_features(self.features(obs)), None
+        s = flatten_observations(obs, self.obs_keys, self.obs_dims, "obs")[0]
+        if s.shape[0] != self.d_s:
+            raise PrimordialError(f"obs has {s.shape[0]} channels; expected d_s={self.d_s}.")
+        depth = max(self.lags) + 1
+        if self._history is None or bool(np.any(episode_start)):
+            self._history = deque([s] * depth, maxlen=depth)
+        else:
+            self._history.appendleft(s)
+        phi = np.concatenate([self._history[lag] for lag in self.lags])
+        return self.K_ @ phi + self.b_, None
+
+    def reset(self) -> None:
+        """Forget the history buffer (the next single observation starts an episode)."""
+        self._history = None
+
+    # -- serialisation ----------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "K": self.K_.tolist(),
+            "b": self.b_.tolist(),
+            "residual_cov": self.residual_cov_.tolist(),
+            "lags": list(self.lags),
+            "obs_keys": None if self.obs_keys is None else list(self.obs_keys),
+            "obs_dims": None if self.obs_dims is None else list(self.obs_dims),
+            "d_s": self.d_s,
+            "excited_directions": self.excited_directions_.tolist(),
+            "rank": self.rank_,
+            "singular_values": self.singular_values_.tolist(),
+            "gap": self.gap_ if np.isfinite(self.gap_) else None,
+            "n_samples": self.n_samples_,
+            "noise_std": self.noise_std_ if np.isfinite(self.noise_std_) else None,
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Primitive:
+        def num(v: Any) -> float:
+            return float("inf") if v is None else float(v)
+
+        return cls(
+            d["K"], d["b"], d["residual_cov"], lags=d["lags"], obs_keys=d["obs_keys"],
+            obs_dims=d["obs_dims"], d_s=d["d_s"], excited_directions=d["excited_directions"],
+            rank=d["rank"], singular_values=d["singular_values"], gap=num(d["gap"]),
+            n_samples=d["n_samples"],
+            noise_std=float("nan") if d.get("noise_std") is None else d["noise_std"],
+        )

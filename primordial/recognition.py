@@ -1,0 +1,117 @@
+"""Which primitive explains each step of a new demonstration; novelty ("none of them").
+
+Symbols: primitives ``k = 1..K`` with residual covariances ``Σ_k``; per step the normalised score
+``s_tk = r_tkᵀ Σ_k⁻¹ r_tk / d_a`` (``r_tk = a_t - K_k φ_t - b_k``; about 1, a ``χ²(d_a)/d_a``
+variable, where primitive ``k`` acts) is ``Segmentation.scores (T, K)``.
+
+Two penalised dynamic programmes:
+
+1. **Which primitive.** Viterbi over ``c_tk = d_a s_tk + log det Σ_k`` (``-2 log`` likelihood)
+   with the training's switch penalty ``λ`` -> ``z_t``.
+2. **Explained or novel.** Viterbi over two states with costs ``s_(t,z_t) / τ_(z_t)`` (explained)
+   and ``1`` (novel), penalty ``λ / d_a``: a run is novel when its scores stay above the
+   threshold on average. ``τ_k`` is the ``quantile`` (default 99 %) of the training scores of
+   primitive ``k`` averaged over windows of ``w`` steps within its runs
+   (:func:`novelty_thresholds`), stored in the library file. Novel steps get label ``-1``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from primordial.segmentation import viterbi
+
+__all__ = ["Segmentation", "runs", "novelty_thresholds", "recognize_features"]
+
+#: Default quantile of the window-averaged training scores that sets the novelty threshold.
+NOVELTY_QUANTILE = 0.99
+
+
+@dataclass
+class Segmentation:
+    """Result of :meth:`PrimitiveLibrary.recognize`.
+
+    labels: ``(T,)`` int, the primitive of each step, ``-1`` where none explains it.
+    segments: ``[(start, stop, label)]``, maximal runs of one label (``stop`` exclusive).
+    scores: ``s (T, K)``, per-step normalised Mahalanobis score under each primitive.
+    best: ``(T,)`` int, the best primitive of each step before the novelty test.
+    novelty: ``(T,)``, ``s_(t, best) / τ_best``: above 1 = less well explained than the training.
+    """
+
+    labels: np.ndarray
+    segments: list[tuple[int, int, int]]
+    scores: np.ndarray
+    best: np.ndarray
+    novelty: np.ndarray
+
+    @property
+    def novel_fraction(self) -> float:
+        return float(np.mean(self.labels < 0)) if self.labels.size else 0.0
+
+
+def runs(labels: np.ndarray) -> list[tuple[int, int, int]]:
+    """Maximal runs ``[(start, stop, label)]`` of a label sequence ``(T,)``."""
+    z = np.asarray(labels)
+    if z.size == 0:
+        return []
+    cut = np.flatnonzero(z[1:] != z[:-1]) + 1
+    starts = np.r_[0, cut]
+    stops = np.r_[cut, z.size]
+    return [(int(a), int(b), int(z[a])) for a, b in zip(starts, stops, strict=True)]
+
+
+def _run_window_means(x: np.ndarray, labels: np.ndarray, w: int) -> list[tuple[int, np.ndarray]]:
+    out = []
+    for a, b, k in runs(labels):
+        seg = x[a:b]
+        if b - a <= w:
+            out.append((k, np.array([seg.mean()])))
+        else:
+            c = np.cumsum(np.r_[0.0, seg])
+            out.append((k, (c[w:] - c[:-w]) / w))
+    return out
+
+
+def novelty_thresholds(
+    own_scores: Sequence[np.ndarray],
+    labels: Sequence[np.ndarray],
+    n_primitives: int,
+    window: int,
+    quantile: float = NOVELTY_QUANTILE,
+) -> np.ndarray:
+    """``τ (K,)``: per primitive, the ``quantile`` of its window-averaged own training scores.
+
+    ``own_scores[i] (T_i,)`` is ``s_(t, z_t)`` on training sequence ``i`` with labels ``z``.
+    """
+    pooled: list[list[np.ndarray]] = [[] for _ in range(n_primitives)]
+    for x, z in zip(own_scores, labels, strict=True):
+        for k, vals in _run_window_means(np.asarray(x, float), np.asarray(z), window):
+            pooled[k].append(vals)
+    tau = np.empty(n_primitives)
+    for k in range(n_primitives):
+        vals = np.concatenate(pooled[k]) if pooled[k] else np.array([1.0])
+        tau[k] = float(np.quantile(vals, quantile))
+    return tau
+
+
+def recognize_features(
+    scores: np.ndarray,
+    logdets: np.ndarray,
+    thresholds: np.ndarray,
+    switch_penalty: float,
+    d_a: int,
+    novelty: bool = True,
+) -> Segmentation:
+    """Segment one sequence from its scores ``s (T, K)`` (see the module docstring)."""
+    best = viterbi(d_a * scores + logdets[None, :], switch_penalty)
+    ratio = scores[np.arange(scores.shape[0]), best] / thresholds[best]
+    labels = best.copy()
+    if novelty:
+        two = np.stack([ratio, np.ones_like(ratio)], axis=1)
+        novel = viterbi(two, switch_penalty / d_a) == 1
+        labels[novel] = -1
+    return Segmentation(labels=labels, segments=runs(labels), scores=scores, best=best,
+                        novelty=ratio)

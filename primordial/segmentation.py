@@ -1,0 +1,296 @@
+"""Unsupervised segmentation of switching demonstrations into linear primitives.
+
+Work in scaled units: per step ``x̃_t = [φ_t / σ_φ; a_t / σ_a; 1] (p + 1,)`` with ``p = d_f + d_a``.
+A model ``k`` is ``W̃_k = [-K_k, I, -b_k] (d_a, p + 1)`` (residual ``r_t = W̃_k x̃_t``) with the
+residual covariance ``Σ_k``; its cost of a step is ``c_tk = r_tᵀ Σ_k⁻¹ r_t + log det Σ_k``
+(``-2 log`` likelihood up to a constant). Every statistic a step contributes is in its Gram
+``x̃ x̃ᵀ``, so windows and clusters are handled by sums of Grams.
+
+1. **Local fits.** Non-overlapping windows of ``w`` steps; ridge least squares of ``a`` on
+   ``[φ; 1]`` per window. The windows with below-median residual give the noise covariance
+   ``Σ₀`` (most windows lie inside one primitive).
+2. **Cross scores.** ``S_ij = tr(W̃_iᵀ Σ₀⁻¹ W̃_i G_j) / (w d_a)``: how well window ``i``'s model
+   explains window ``j`` (about ``1 + (d_f + 1)/(w - d_f - 1)`` within one primitive, one matrix
+   product for all pairs).
+3. **Greedy cover.** The window whose model explains most unassigned windows seeds a cluster;
+   the cluster is refitted by TLS on its pooled Gram and keeps the windows whose score under the
+   refit is below the 99.9 % point of ``χ²(w d_a) / (w d_a)``; repeat until no seed explains
+   two windows. Windows that straddle a switch stay unassigned.
+4. **Penalised DP and refits.** Viterbi over steps with costs ``c_tk`` and a switch penalty
+   ``λ`` (default ``log N``, the BIC price of one change point), refit, iterate until the labels
+   stop changing; primitives left with fewer than ``n_min`` steps are dropped.
+5. **Model selection.** Merge two primitives when the merged TLS fit has the lower BIC
+   (``Σ n_k log det Σ_k + (k P + n_switch) log N``, ``P = d_a (d_f + 1) + d_a (d_a + 1) / 2``), then
+   back to 4. The BIC of the greedy merge path down to one primitive is the reported evidence.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from scipy.stats import chi2
+
+from primordial.primitive import COV_FLOOR, tls_from_moments
+
+__all__ = ["viterbi", "segment", "Model", "model_costs", "default_window"]
+
+#: Ridge of the local window fits (scaled units, per step).
+LOCAL_RIDGE = 1e-3
+#: Tail probability of the pooled-cluster membership test.
+MEMBER_ALPHA = 1e-3
+
+
+def default_window(d_f: int) -> int:
+    """Window length ``w = max(3 (d_f + 1), 20)``: twice as many residual dofs as parameters."""
+    return max(3 * (d_f + 1), 20)
+
+
+class Model:
+    """One linear model in scaled units: ``W̃ (d_a, p+1)``, ``Σ (d_a, d_a)``, step count ``n``."""
+
+    def __init__(self, gram: np.ndarray, d_f: int, rank: int | None = None) -> None:
+        p = gram.shape[0] - 1
+        n = gram[p, p]
+        mean = gram[:p, p] / n
+        scatter = gram[:p, :p] - n * np.outer(mean, mean)
+        tls = tls_from_moments(mean, 0.5 * (scatter + scatter.T), d_f, rank)
+        d_a = p - d_f
+        self.W = np.concatenate([-tls["K"], np.eye(d_a), -tls["b"][:, None]], axis=1)
+        self.cov = self.W @ gram @ self.W.T / n + COV_FLOOR * np.eye(d_a)
+        self.n = float(n)
+        self.gram = gram
+        self.rank = tls["rank"]
+        self.chol = np.linalg.cholesky(self.cov)
+        self.logdet = 2.0 * float(np.sum(np.log(np.diag(self.chol))))
+
+    def quad(self) -> np.ndarray:
+        """``W̃ᵀ Σ⁻¹ W̃ (p+1, p+1)``: ``tr(quad G)`` is the summed Mahalanobis of a Gram ``G``."""
+        Li = np.linalg.solve(self.chol, self.W)
+        return Li.T @ Li
+
+
+def model_costs(Xt: np.ndarray, models: Sequence[Model]) -> np.ndarray:
+    """``c (T, k)``: ``r_tᵀ Σ_k⁻¹ r_t + log det Σ_k`` for augmented steps ``Xt (T, p+1)``."""
+    out = np.empty((Xt.shape[0], len(models)))
+    for k, m in enumerate(models):
+        W = np.linalg.solve(m.chol, m.W) @ Xt.T
+        out[:, k] = np.einsum("ij,ij->j", W, W) + m.logdet
+    return out
+
+
+def viterbi(costs: np.ndarray, penalty: float) -> np.ndarray:
+    """Labels ``z (T,)`` minimising ``Σ_t c[t, z_t] + penalty · #{t: z_t ≠ z_(t-1)}``."""
+    T, k = costs.shape
+    if k == 1:
+        return np.zeros(T, dtype=int)
+    back = np.empty((T, k), dtype=np.int64)
+    v = costs[0].copy()
+    ar = np.arange(k)
+    for t in range(1, T):
+        j = int(np.argmin(v))
+        switch = v[j] + penalty
+        stay = v <= switch
+        back[t] = np.where(stay, ar, j)
+        v = np.where(stay, v, switch) + costs[t]
+    z = np.empty(T, dtype=int)
+    z[-1] = int(np.argmin(v))
+    for t in range(T - 1, 0, -1):
+        z[t - 1] = back[t, z[t]]
+    return z
+
+
+def _window_grams(Xts: Sequence[np.ndarray], w: int) -> tuple[np.ndarray, np.ndarray]:
+    grams, index = [], []
+    for i, Xt in enumerate(Xts):
+        n_w = Xt.shape[0] // w
+        if n_w == 0:
+            continue
+        blocks = Xt[: n_w * w].reshape(n_w, w, -1)
+        grams.append(np.einsum("nwi,nwj->nij", blocks, blocks))
+        index.extend((i, j * w, (j + 1) * w) for j in range(n_w))
+    if not grams:
+        return np.zeros((0, Xts[0].shape[1], Xts[0].shape[1])), np.zeros((0, 3), dtype=int)
+    return np.concatenate(grams), np.asarray(index, dtype=int)
+
+
+def _local_fits(G: np.ndarray, d_f: int) -> tuple[np.ndarray, np.ndarray]:
+    """Ridge fits per window: ``W̃ (N, d_a, p+1)`` and residual scatters ``(N, d_a, d_a)``."""
+    p = G.shape[1] - 1
+    fi = np.r_[np.arange(d_f), p]
+    ai = np.arange(d_f, p)
+    Gff = G[:, fi][:, :, fi] + LOCAL_RIDGE * G[:, p, p][:, None, None] * np.eye(d_f + 1)
+    beta = np.linalg.solve(Gff, G[:, fi][:, :, ai])  # (N, d_f+1, d_a)
+    W = np.zeros((G.shape[0], p - d_f, p + 1))
+    W[:, :, fi] = -np.transpose(beta, (0, 2, 1))
+    W[:, :, ai] = np.eye(p - d_f)
+    R = np.einsum("nai,nij,nbj->nab", W, G, W)
+    return W, R
+
+
+def segment(
+    Xts: Sequence[np.ndarray],
+    d_f: int,
+    window: int,
+    switch_penalty: float,
+    max_iter: int = 20,
+) -> tuple[list[np.ndarray], list[Model], dict[str, Any]]:
+    """Labels ``[(T_i,)]`` and models of augmented scaled steps ``Xts = [(T_i, p+1)]``."""
+    p = Xts[0].shape[1] - 1
+    d_a = p - d_f
+    w = window
+    n_total = sum(X.shape[0] for X in Xts)
+    n_min = max(2 * (d_f + 1), w)
+    G, index = _window_grams(Xts, w)
+    N = G.shape[0]
+    diag: dict[str, Any] = {"window": w, "n_windows": N, "switch_penalty": switch_penalty,
+                            "min_steps": n_min}
+    labels = [np.full(X.shape[0], -1) for X in Xts]
+    dof = w - d_f - 1
+    if N >= 2 and dof > 0:
+        W, R = _local_fits(G, d_f)
+        tr = np.einsum("naa->n", R)
+        quiet = tr <= np.median(tr)
+        sigma0 = R[quiet].sum(0) / (dof * quiet.sum()) + COV_FLOOR * np.eye(d_a)
+        L = np.linalg.cholesky(sigma0)
+        Li = np.linalg.solve(L, W)  # (N, d_a, p+1)
+        M = np.einsum("nai,naj->nij", Li, Li).reshape(N, -1)
+        S = M @ G.reshape(N, -1).T / (w * d_a)
+        tau_seed = 2.0 * (1.0 + (d_f + 1) / dof)
+        tau_member = float(chi2.ppf(1 - MEMBER_ALPHA, w * d_a) / (w * d_a))
+        diag.update(local_noise_cov=sigma0, tau_seed=tau_seed, tau_member=tau_member)
+        clusters = _greedy_cover(S, G, d_f, w, d_a, tau_seed, tau_member)
+        diag["greedy_clusters"] = len(clusters)
+        for c, members in enumerate(clusters):
+            for i, a, b in index[members]:
+                labels[i][a:b] = c
+    else:
+        diag["greedy_clusters"] = 0
+    if all(np.all(z < 0) for z in labels):
+        labels = [np.zeros(X.shape[0], dtype=int) for X in Xts]
+    history = []
+    merges = []
+    while True:
+        labels, models, n_iter = _dp_refit(Xts, labels, d_f, switch_penalty, n_min, max_iter)
+        history.append(n_iter)
+        path = _merge_path(models, labels, d_f, d_a, n_total)
+        diag["bic_path"] = path
+        if len(path) < 2 or path[1]["bic"] >= path[0]["bic"]:
+            break
+        i, j = path[1]["merged"]
+        merges.append((i, j, path[0]["bic"] - path[1]["bic"]))
+        for z in labels:
+            z[z == j] = i
+            z[z > j] -= 1
+    diag.update(dp_iterations=history, merges=merges, n_primitives=len(models))
+    return labels, models, diag
+
+
+def _greedy_cover(S: np.ndarray, G: np.ndarray, d_f: int, w: int, d_a: int,
+                  tau_seed: float, tau_member: float) -> list[np.ndarray]:
+    N = S.shape[0]
+    free = np.ones(N, dtype=bool)
+    tried = np.zeros(N, dtype=bool)
+    clusters: list[np.ndarray] = []
+    Gf = G.reshape(N, -1)
+    while True:
+        U = np.flatnonzero(free)
+        seeds = U[~tried[U]]
+        if seeds.size == 0 or U.size < 2:
+            break
+        explained = S[np.ix_(seeds, U)] < tau_seed
+        counts = explained.sum(1)
+        best = int(np.argmax(counts))
+        if counts[best] < 2:
+            break
+        tried[seeds[best]] = True
+        members = U[explained[best]]
+        for _ in range(5):
+            model = Model(G[members].sum(0), d_f)
+            score = Gf[U] @ model.quad().reshape(-1) / (w * d_a)
+            new = U[score < tau_member * (1.0 + (d_f + 1) / (w * members.size))]
+            if np.array_equal(new, members) or new.size < 2:
+                members = new
+                break
+            members = new
+        if members.size < 2:
+            continue
+        clusters.append(members)
+        free[members] = False
+    return clusters
+
+
+def _fit_models(Xts: Sequence[np.ndarray], labels: Sequence[np.ndarray], d_f: int,
+                n_min: int) -> tuple[list[Model], np.ndarray]:
+    k = max(int(z.max()) for z in labels) + 1
+    p1 = Xts[0].shape[1]
+    grams = np.zeros((k, p1, p1))
+    for X, z in zip(Xts, labels, strict=True):
+        for c in range(k):
+            Xc = X[z == c]
+            if Xc.shape[0]:
+                grams[c] += Xc.T @ Xc
+    keep = np.flatnonzero(grams[:, -1, -1] >= n_min)
+    if keep.size == 0:
+        keep = np.array([int(np.argmax(grams[:, -1, -1]))])
+    return [Model(grams[c], d_f) for c in keep], keep
+
+
+def _dp_refit(Xts, labels, d_f, penalty, n_min, max_iter):
+    labels = [z.copy() for z in labels]
+    models: list[Model] = []
+    for it in range(1, max_iter + 1):
+        models, _ = _fit_models(Xts, labels, d_f, n_min)
+        new = [viterbi(model_costs(X, models), penalty) for X in Xts]
+        changed = any(not np.array_equal(a, b) for a, b in zip(new, labels, strict=True))
+        labels = new
+        if not changed:
+            return labels, models, it
+    return labels, models, max_iter
+
+
+def _n_switches(labels: Sequence[np.ndarray], i: int | None = None, j: int | None = None) -> int:
+    total = 0
+    for z in labels:
+        a, b = z[:-1], z[1:]
+        sw = a != b
+        if i is not None:
+            sw &= ((a == i) & (b == j)) | ((a == j) & (b == i))
+        total += int(sw.sum())
+    return total
+
+
+def _merge_path(models: list[Model], labels, d_f: int, d_a: int, n_total: int) -> list[dict]:
+    """BIC of the current models and of greedy pairwise merges down to one primitive."""
+    logn = np.log(n_total)
+    P = d_a * (d_f + 1) + d_a * (d_a + 1) / 2
+    grams = [m.gram for m in models]
+    fits = [n * ld for n, ld in ((m.n, m.logdet) for m in models)]
+    names = list(range(len(models)))
+    groups = [[c] for c in names]
+    sw = _n_switches(labels)
+    path = [{"k": len(models), "bic": float(sum(fits) + (len(models) * P + sw) * logn),
+             "merged": None}]
+    lab = [z.copy() for z in labels]
+    while len(grams) > 1:
+        best = None
+        for a in range(len(grams)):
+            for b in range(a + 1, len(grams)):
+                m = Model(grams[a] + grams[b], d_f)
+                delta = m.n * m.logdet - fits[a] - fits[b]
+                delta -= (P + _n_switches(lab, a, b)) * logn
+                if best is None or delta < best[0]:
+                    best = (delta, a, b, m)
+        delta, a, b, m = best
+        sw -= _n_switches(lab, a, b)
+        for z in lab:
+            z[z == b] = a
+            z[z > b] -= 1
+        grams[a], fits[a] = m.gram, m.n * m.logdet
+        groups[a] = groups[a] + groups[b]
+        del grams[b], fits[b], groups[b]
+        path.append({"k": len(grams), "bic": float(sum(fits) + (len(grams) * P + sw) * logn),
+                     "merged": (a, b) if len(path) == 1 else None,
+                     "groups": [list(g) for g in groups]})
+    return path
