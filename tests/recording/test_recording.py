@@ -420,14 +420,10 @@ def test_cli_record_and_replay(root, tmp_path, capsys):
     assert len(list(thin.glob("frame_*.png"))) == -(-(STEPS + 1) // 4)
     assert "(EXACT)" in capsys.readouterr().out  # rendering only some frames changes nothing
     capsys.readouterr()
-    import importlib.util
-
-    mp4 = tmp_path / "out.mp4"
-    code = replay_main([ds_id, "--video", str(mp4)])
-    if importlib.util.find_spec("imageio_ffmpeg") is None:
-        assert code == 2 and "pip install 'imageio[ffmpeg]'" in capsys.readouterr().err
-    else:  # an encoder is installed: it must write the file
-        assert code == 0 and mp4.stat().st_size > 0
+    mp4 = tmp_path / "out.mp4"  # imageio-ffmpeg is a dependency: MP4 works out of the box
+    assert replay_main([ds_id, "--video", str(mp4)]) == 0 and mp4.stat().st_size > 0
+    assert replay_main([ds_id, "--video", str(tmp_path / "out.txt")]) == 2
+    assert "use .gif, .mp4 or a directory" in capsys.readouterr().err
     assert replay_main(["test/puma/missing-v0"]) == 2
     assert "not found" in capsys.readouterr().err
 
@@ -445,7 +441,7 @@ def test_console_scripts_with_data_path(tmp_path):
     )
     assert rec.returncode == 0, rec.stderr
     assert f"at {data / 'test/wander/cli-v0'}" in rec.stdout
-    assert "2/2" in rec.stderr  # the progress bar
+    assert "episode 2/2 done" in rec.stderr and "\r" not in rec.stderr  # a log: one line each
     assert (data / "test/wander/cli-v0/data/main_data.hdf5").is_file()
     assert not (tmp_path / ".minari").exists()
     rep = subprocess.run(
