@@ -39,7 +39,9 @@ from typing import Any
 
 import numpy as np
 
-from calibration.known_loads import load_known_loads, save_known_loads
+from calibration import KnownLoadsFileError
+from calibration import known_loads as _known_loads
+from calibration.known_loads import save_known_loads
 from calibration.model import jsonable
 from calibration.trials import (
     ARM_TOLERANCE,
@@ -71,6 +73,16 @@ proof-mass magnitude as unit (errors are then reported frame-free).
 
 class CLIError(ValueError):
     """Bad command-line input for ``sfm-calibrate``: reported as one line on stderr, exit 2."""
+
+
+def load_known_loads(path: str | Path, n_gauges: int
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """:func:`calibration.known_loads.load_known_loads`, raising :class:`CLIError` as it did
+    here: ``Z (k, p)``, ``F (k, 3)``, ``arm (k, 3)`` or ``None``."""
+    try:
+        return _known_loads.load_known_loads(path, n_gauges)
+    except KnownLoadsFileError as exc:
+        raise CLIError(str(exc)) from exc
 
 
 def _check_output(path: str | None, overwrite: bool, what: str) -> Path | None:

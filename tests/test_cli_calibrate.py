@@ -330,3 +330,20 @@ def test_help_documents_known_loads_format(capsys) -> None:
     assert exc.value.code == 0
     text = capsys.readouterr().out
     assert "Z    (k, p)" in text and "F    (k, 3)" in text and "arm  (k, 3)" in text
+
+
+def test_former_public_names_still_work(tmp_path) -> None:
+    """Everything sfm_cli.calibrate exported before the library moved out still imports and
+    behaves: the helpers are the library's, load_known_loads still raises CLIError."""
+    import calibration.trials as trials
+    import sfm_cli.calibrate as cli
+
+    for name in cli.__all__:
+        assert hasattr(cli, name), name
+    assert cli.TrialGroup is trials.TrialGroup and cli.ARM_TOLERANCE == trials.ARM_TOLERANCE
+    assert cli.MIN_TORQUE_EXCITATION == trials.MIN_TORQUE_EXCITATION
+    with pytest.raises(cli.CLIError, match="does not exist"):
+        cli.load_known_loads(tmp_path / "none.npz", 8)
+    path = cli.save_known_loads(tmp_path / "k.npz", np.ones((3, 8)), np.eye(3))
+    Z, F, arm = cli.load_known_loads(path, 8)
+    assert Z.shape == (3, 8) and arm is None
