@@ -242,17 +242,19 @@ def test_every_wall_is_built_in_pybullet():
         sim.close()
 
 
-def test_reset_same_arena_restores_without_rebuilding_new_arena_rebuilds():
+def test_every_reset_rebuilds_the_world_from_empty():
     env = WanderEnv()
     try:
         o1, i1 = env.reset(seed=11)
         c = env.sim.client
         n_bodies = c.getNumBodies()
         robot_body = env.robot.body
+        arena = env.arena
         for _ in range(40):
             env.step(env.action_space.sample())
-        o2, i2 = env.reset(seed=11)  # same seed: same arena, restored state
-        assert env.robot.body == robot_body and c.getNumBodies() == n_bodies
+        o2, i2 = env.reset(seed=11)  # same seed: same arena, rebuilt (its geometry reused)
+        assert env.arena is arena
+        assert env.robot.body == robot_body and c.getNumBodies() == n_bodies  # nothing left over
         for key in o1:
             np.testing.assert_array_equal(o1[key], o2[key])
         np.testing.assert_array_equal(i1["pose"], i2["pose"])

@@ -38,8 +38,9 @@ All obstacles are at least 0.2 m tall, above the range rays (0.15 m).
 
 Where a naive avoider jams (measured over 20 arenas x 5 min, ``benchmarks/wander_baselines.py``):
 mostly head-on against the *ends* of thin walls (5 cm, narrower than the gap between two rays
-at close range, so the ring does not see them), above all the ends of the dead ends' walls,
-and in wedges; a round robot that turns on the spot usually turns round inside a U.
+at close range, so the ring does not see them), above all the ends of the dead ends' walls
+(1058 of its 1434 s stuck), and in wedges; a round robot that turns on the spot usually turns
+round inside a U.
 
 Free space and coverage
 -----------------------

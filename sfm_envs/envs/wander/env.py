@@ -43,10 +43,15 @@ Arenas and resets
     ``arena_seed=None`` (default): each reset draws an arena seed from ``self.np_random`` (so
     ``reset(seed=s)`` always gives the same arena and start pose); ``arena_seed=k``: always arena
     ``k`` and only the start pose is drawn. ``reset(options={"arena_seed": k})`` overrides both.
-    The world is built (``Simulation.reset_world`` + URDF load) only when the arena seed differs
-    from the one already built; a reset in the same arena restores the state saved right after
-    the build (no URDF is reloaded) and places the robot at its new start pose. Building from an
-    empty world makes a rebuilt arena bit-identical to a fresh environment's.
+    Every reset rebuilds the physics world from empty (``Simulation.reset_world`` + URDF load,
+    about 12 ms; the arena's geometry is generated once per arena seed), so an episode never
+    depends on what the instance did before (Gymnasium's reset contract) and equals a fresh
+    environment's bit for bit. Restoring a state saved after the build is not enough: PyBullet's
+    ``restoreState`` restores poses and velocities but not the bodies' activation (the movable
+    boxes fall asleep after 2 s at rest) nor their deactivation timers, and with ``arena_seed=4``
+    ``reset(seed=7)`` then drove the teacher differently after two other episodes (ranges apart
+    from step 64 on). Only the world built by the constructor (``arena_seed=k``) is used as is by
+    the first reset, as nothing has run in it.
 
 Rates: ``control_dt`` 0.05 s (20 Hz), ``substeps`` 5 (100 Hz physics), 10 solver iterations.
 """
@@ -151,7 +156,7 @@ class WanderEnv(gym.Env):
         self.robot: WanderRobot | None = None
         self.wall_ids: list[int] = []
         self.movable_ids: list[int] = []
-        self._initial_state: int | None = None
+        self._pristine = False  # the world is as built, nothing has stepped or moved in it
         self._start_candidates = np.zeros((0, 2))
 
         self.observation_space = spaces.Dict({
@@ -171,7 +176,7 @@ class WanderEnv(gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        """Build or restore the arena and place the robot at a random free start pose."""
+        """Rebuild the arena's world and place the robot at a random free start pose."""
         super().reset(seed=seed)
         if self.sim.client is None:
             raise RuntimeError("the environment is closed; create a new one.")
@@ -185,10 +190,9 @@ class WanderEnv(gym.Env):
             arena_seed = self.fixed_arena_seed
         else:
             arena_seed = int(rng.integers(0, 2**31 - 1))
-        if self.arena is None or arena_seed != self.arena.seed:
+        if not (self._pristine and arena_seed == self.arena.seed):
             self._build(arena_seed)
-        else:
-            self.sim.restore_state(self._initial_state)
+        self._pristine = False
         robot = self.robot
         assert robot is not None and self.arena is not None
         x, y = self._start_candidates[int(rng.integers(len(self._start_candidates)))]
@@ -288,13 +292,16 @@ class WanderEnv(gym.Env):
 
     # -- internals -------------------------------------------------------------------------
     def _build(self, arena_seed: int) -> None:
+        """Build arena ``arena_seed`` in an emptied world (the same world as a fresh env's)."""
         sim = self.sim
         sim.reset_world()
         c = sim._require()
         # fewer iterations than the F/T-sensor default and pyramid (not cone) friction: the
         # robot needs no precise contact forces, and this halves the physics time per step
         c.setPhysicsEngineParameter(numSolverIterations=SOLVER_ITERATIONS, enableConeFriction=0)
-        arena = generate_arena(arena_seed, cell=self.cell)
+        arena = self.arena
+        if arena is None or arena.seed != arena_seed:
+            arena = generate_arena(arena_seed, cell=self.cell)
         self.wall_ids, self.movable_ids = arena.build(sim)
         self.robot = WanderRobot(sim, n_rays=self.n_rays, max_range=self.max_range)
         cand = arena.start_candidates()
@@ -303,9 +310,9 @@ class WanderEnv(gym.Env):
         self.robot.place(float(cand[0, 0]), float(cand[0, 1]), 0.0)
         for _ in range(2):  # let the movables settle on the floor
             sim.step()
-        self._initial_state = sim.save_state()
         self._start_candidates = cand
         self.arena = arena
+        self._pristine = True
 
     def _init_counters(self) -> None:
         self._steps = 0
