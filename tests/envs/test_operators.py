@@ -176,3 +176,57 @@ def test_calibrate_sweep_covers_the_sphere_with_small_inertial_forces(offset):
         assert np.sqrt(np.mean(force**2)) < 0.005 * weight
     finally:
         env.close()
+
+
+# -- the shared plumbing (sfm_envs.operators.base), the same for every environment's operator ---
+_ALL = [("sfm_envs/PumaWrist-v0", {"task": "calibrate"}, "calibrate", 6),
+        ("sfm_envs/PumaWrist-v0", {"task": "accommodate"}, "accommodate", 6),
+        ("sfm_envs/Wander-v0", {"arena_seed": 1}, "wander", 2),
+        ("sfm_envs/FingerPress-v0", {}, "press", 7)]
+
+
+@pytest.mark.parametrize(("env_id", "kwargs", "task", "dim"), _ALL)
+def test_every_operator_shares_the_predict_plumbing(env_id, kwargs, task, dim):
+    from sfm_envs.operators import Operator
+
+    env = gym.make(env_id, **kwargs)
+    try:
+        op = make_operator(env, task, seed=5)
+        assert isinstance(op, Operator) and op.label == task
+        obs, _ = env.reset(seed=0)
+        first = [op.predict(obs, deterministic=False)[0] for _ in range(30)]
+        assert all(a.shape == (dim,) and a.dtype == np.float32 and np.all(np.abs(a) <= 1)
+                   for a in first)
+        assert op.steps == 30
+        # episode_start resets; a batch of one is answered with a batch of one; state passes
+        batch = {k: v[None] for k, v in obs.items()}
+        a, state = op.predict(batch, state="s", episode_start=np.array([True]))
+        assert a.shape == (1, dim) and state == "s" and op.steps == 1
+        # the same seed repeats the episode (with noise); another seed does not
+        for seed, same in ((5, True), (6, False)):
+            other = make_operator(env, task, seed=seed)
+            again = [other.predict(obs, deterministic=False)[0] for _ in range(30)]
+            assert np.array_equal(np.array(again), np.array(first)) == same
+        with pytest.raises(ValueError, match="batch of 2"):
+            op.predict({k: np.stack([v, v]) for k, v in obs.items()})
+    finally:
+        env.close()
+
+
+def test_operators_refuse_other_environments_naming_the_one_they_need():
+    from sfm_envs.operators import NaiveAvoider, PressOperator, WanderTeacher
+
+    env = gym.make("sfm_envs/Wander-v0", arena_seed=1)
+    puma = gym.make(ENV_ID)
+    try:
+        for cls, other, needed in ((CalibrateOperator, env, "PumaWrist-v0"),
+                                   (WanderTeacher, puma, "Wander-v0"),
+                                   (NaiveAvoider, puma, "Wander-v0"),
+                                   (PressOperator, env, "FingerPress-v0")):
+            with pytest.raises(ValueError, match=needed):
+                cls(other)
+        with pytest.raises(ValueError, match="delay_steps"):
+            WanderTeacher(env, delay_steps=-1)
+    finally:
+        env.close()
+        puma.close()
