@@ -41,19 +41,30 @@ delay whose fitted primitive predicts held-out actions best).
 
 from __future__ import annotations
 
+import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from sfm_envs.envs.puma_wrist import FORCE_TARGET
+from sfm_envs.envs.puma_wrist import FORCE_LIMIT, FORCE_TARGET
 from sfm_envs.operators import ACCOMMODATE_KD, GUARDED_MOVE_KD, DampingOperator
 from sfm_envs.robots.puma import TCP_OFFSET
 
 __all__ = [
     "TrueController", "true_controller", "MatingOperator", "mating_device",
+    "load_demonstrations", "estimate_delay", "library_from_labels", "extract", "recognize",
+    "replay", "run_policy", "ExtractionResult", "RecognitionResult", "ReplaySummary",
+    "EpisodeOutcome", "SkillsError",
 ]
+
+PRIMITIVE_LABELS = "primitive_labels"  # library metadata: the recorded label of each primitive
+
+
+class SkillsError(ValueError):
+    """Bad input to the skills pipeline (datasets, keys, library); the message says the fix."""
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -165,3 +176,417 @@ def mating_device(seed: int = 0, stochastic: bool = True, **kwargs: Any) -> Any:
 
     return lambda env: ScriptedDevice(env, operator=MatingOperator(env, seed=seed, **kwargs),
                                       deterministic=not stochastic)
+
+
+# -- running a policy in an environment ------------------------------------------------------
+@dataclass(frozen=True)
+class EpisodeOutcome:
+    """One episode of a contact task: ``success`` (the env's ``is_success``: the target force
+    held, and for accommodation the plate flat), the peak and final axial contact force (N),
+    ``exceeded`` (the peak above ``FORCE_LIMIT``), the final tilt error (degrees; accommodate)."""
+
+    seed: int
+    success: bool
+    steps: int
+    peak_force: float
+    final_force: float
+    exceeded: bool
+    final_tilt_deg: float | None
+
+
+@dataclass
+class ReplaySummary:
+    """Outcomes of a policy over several random starts (seeds) of one environment."""
+
+    env_id: str
+    env_kwargs: dict[str, Any]
+    policy: str
+    episodes: list[EpisodeOutcome]
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean([e.success for e in self.episodes])) if self.episodes else 0.0
+
+    @property
+    def exceeded(self) -> int:
+        return int(sum(e.exceeded for e in self.episodes))
+
+    def describe(self) -> str:
+        n = len(self.episodes)
+        ok = sum(e.success for e in self.episodes)
+        peak = max((e.peak_force for e in self.episodes), default=float("nan"))
+        text = (f"{self.policy} on {self.env_id} {self.env_kwargs}: {ok}/{n} successful "
+                f"({100 * self.success_rate:.0f} %), {self.exceeded} over the force limit "
+                f"({FORCE_LIMIT:g} N), peak force {peak:.1f} N, median steps "
+                f"{np.median([e.steps for e in self.episodes]):.0f}")
+        tilts = [e.final_tilt_deg for e in self.episodes if e.final_tilt_deg is not None]
+        if tilts:
+            text += f", final tilt median {np.median(tilts):.2f} deg, max {max(tilts):.2f} deg"
+        return text
+
+
+def run_policy(
+    env: gym.Env,
+    policy: Any,
+    seeds: Sequence[int],
+    deterministic: bool = True,
+    name: str | None = None,
+    env_id: str = "",
+    env_kwargs: dict[str, Any] | None = None,
+    on_step: Any = None,
+) -> ReplaySummary:
+    """Run ``policy`` (SB3 ``predict(obs, state, episode_start, deterministic)``) for one
+    episode per seed of a contact task (``env.reset(seed=seed)`` draws the gap, tilt and pose).
+
+    ``episode_start=True`` is passed on each episode's first step, so operators, primitives'
+    history buffers and gates reset; ``on_step(env)`` is called after every step (rendering).
+    """
+    out = []
+    for seed in seeds:
+        obs, info = env.reset(seed=int(seed))
+        state, start, peak, steps = None, True, 0.0, 0
+        while True:
+            action, state = policy.predict(obs, state=state, episode_start=start,
+                                           deterministic=deterministic)
+            start = False
+            obs, _, terminated, truncated, info = env.step(np.asarray(action).reshape(-1))
+            steps += 1
+            if on_step is not None:
+                on_step(env)
+            if "contact_force" not in info:
+                raise ValueError("run_policy scores the contact tasks (info['contact_force']); "
+                                 f"got an environment without it: {env}.")
+            peak = max(peak, float(info["contact_force"]))
+            if terminated or truncated:
+                break
+        tilt = info.get("tilt_error")
+        out.append(EpisodeOutcome(
+            seed=int(seed), success=bool(info.get("is_success", False)), steps=steps,
+            peak_force=peak, final_force=float(info["contact_force"]),
+            exceeded=peak > FORCE_LIMIT,
+            final_tilt_deg=None if tilt is None else float(np.degrees(tilt))))
+    return ReplaySummary(env_id, dict(env_kwargs or {}), name or type(policy).__name__, out)
+
+
+# -- recorded datasets -> primordial ---------------------------------------------------------
+def load_demonstrations(
+    dataset_ids: str | Sequence[str],
+    obs_keys: Sequence[str] = ("gauges",),
+    data_path: str | os.PathLike | None = None,
+) -> list[Any]:
+    """Every episode of the datasets as ``sfm_envs.recording.SkillSequence`` (``sensors (n, d)``
+    from ``obs_keys``, ``actions (n, m)``, ``labels (n,)``), checked to share one layout."""
+    from sfm_envs.recording import DatasetError, skill_sequences
+
+    ids = [dataset_ids] if isinstance(dataset_ids, str) else list(dataset_ids)
+    if not ids:
+        raise SkillsError("no dataset ids given; pass at least one recorded dataset id.")
+    if len(set(ids)) != len(ids):
+        raise SkillsError(f"dataset ids {ids} repeat one; give each dataset once.")
+    seqs: list[Any] = []
+    for ds in ids:
+        try:
+            got = skill_sequences(ds, sensor_keys=list(obs_keys), data_path=data_path)
+        except DatasetError as exc:
+            raise SkillsError(f"{exc} Choose obs keys with --obs-keys (e.g. gauges).") from exc \
+                if "observation key" in str(exc) else exc
+        if seqs and (got[0].sensors.shape[1] != seqs[0].sensors.shape[1]
+                     or got[0].actions.shape[1] != seqs[0].actions.shape[1]):
+            raise SkillsError(
+                f"{ds} has {got[0].sensors.shape[1]} observation / {got[0].actions.shape[1]} "
+                f"action channels, {seqs[0].dataset_id} has {seqs[0].sensors.shape[1]} / "
+                f"{seqs[0].actions.shape[1]}: extract each environment's datasets separately.")
+        seqs.extend(got)
+    return seqs
+
+
+def _label_names(seqs: Sequence[Any]) -> list[str]:
+    names: list[str] = []
+    for sq in seqs:
+        for v in sq.labels:
+            if str(v) and str(v) not in names:
+                names.append(str(v))
+    return names
+
+
+def _per_label_fit(seqs: Sequence[Any], lags: Sequence[int], names: Sequence[str]
+                   ) -> tuple[list[Any], list[np.ndarray], np.ndarray, np.ndarray]:
+    from primordial.data import delay_embed, robust_scale
+    from primordial.primitive import fit_primitive
+
+    S_all = np.concatenate([sq.sensors for sq in seqs])
+    f_scale = np.tile(robust_scale(S_all)[0], len(lags))
+    a_scale = robust_scale(np.concatenate([sq.actions for sq in seqs]))[0]
+    F = [delay_embed(sq.sensors, lags) for sq in seqs]
+    lab = np.concatenate([np.asarray(sq.labels, dtype=str) for sq in seqs])
+    Fc, Ac = np.concatenate(F), np.concatenate([sq.actions for sq in seqs])
+    layout = {"lags": tuple(lags), "obs_keys": seqs[0].sensor_keys,
+              "obs_dims": tuple(s.stop - s.start for s in seqs[0].sensor_slices.values()),
+              "d_s": seqs[0].sensors.shape[1]}
+    return [fit_primitive(Fc[lab == n], Ac[lab == n], f_scale, a_scale, **layout)
+            for n in names], F, f_scale, a_scale
+
+
+def estimate_delay(seqs: Sequence[Any], max_delay: int = 8) -> tuple[int, dict[int, float]]:
+    """The reaction delay ``d`` (steps) whose per-label primitives ``a_t = K s_(t-d) + b``,
+    fitted on the even episodes, predict the odd episodes' actions best (RMS, action units).
+
+    Returns ``(d, {delay: held-out RMS})``.
+    """
+    if len(seqs) < 2:
+        raise SkillsError("estimating the delay needs at least 2 episodes (fit and check).")
+    names = _label_names(seqs)
+    fit_on, check_on = seqs[0::2], seqs[1::2]
+    table = {}
+    for d in range(int(max_delay) + 1):
+        prims = _per_label_fit(fit_on, (d,), names)[0]
+        err = []
+        for sq in check_on:
+            A_hat = np.zeros_like(sq.actions)
+            lab = np.asarray(sq.labels, dtype=str)
+            for n, p in zip(names, prims, strict=True):
+                m = lab == n
+                A_hat[m] = p.predict(sq.sensors)[0][m]
+            err.append(((A_hat - sq.actions) ** 2).sum(axis=1))
+        table[d] = float(np.sqrt(np.concatenate(err).mean()))
+    return min(table, key=table.__getitem__), table
+
+
+def library_from_labels(seqs: Sequence[Any], lags: Sequence[int] = (0,)) -> Any:
+    """A ``PrimitiveLibrary`` with one TLS primitive per recorded label (first-seen order),
+    its novelty thresholds and observation gate: supervised extraction from labelled episodes.
+    The label of each primitive is in ``metadata["primitive_labels"]``."""
+    from primordial import ObservationGate, PrimitiveLibrary
+    from primordial.recognition import novelty_thresholds
+    from primordial.segmentation import default_window
+
+    names = _label_names(seqs)
+    if not names:
+        raise SkillsError("the episodes carry no labels; use the unsupervised extractor.")
+    prims, F, f_scale, a_scale = _per_label_fit(seqs, tuple(lags), names)
+    idx = {n: k for k, n in enumerate(names)}
+    z = [np.array([idx.get(str(v), 0) for v in sq.labels]) for sq in seqs]
+    d_a = seqs[0].actions.shape[1]
+    own = [np.take_along_axis(np.stack([p.mahalanobis(f, sq.actions) / d_a for p in prims], 1),
+                              zi[:, None], 1)[:, 0] for f, sq, zi in zip(F, seqs, z, strict=True)]
+    window = default_window(F[0].shape[1])
+    n_total = sum(len(sq.actions) for sq in seqs)
+    return PrimitiveLibrary(
+        prims, obs_keys=prims[0].obs_keys, obs_dims=prims[0].obs_dims, lags=tuple(lags),
+        feature_scale=f_scale, action_scale=a_scale,
+        thresholds=novelty_thresholds(own, z, len(prims), window), window=window,
+        switch_penalty=float(np.log(n_total)),
+        gate_model=ObservationGate.fit(F, z, len(prims), f_scale) if len(prims) > 1 else None,
+        metadata={PRIMITIVE_LABELS: names, "n_steps": n_total, "n_sequences": len(seqs)})
+
+
+def _majority_labels(pred: Sequence[np.ndarray], seqs: Sequence[Any], k: int) -> list[str]:
+    """The recorded label most of each primitive's steps carry (``""`` if none)."""
+    z = np.concatenate(pred)
+    lab = np.concatenate([np.asarray(sq.labels, dtype=str) for sq in seqs])
+    out = []
+    for c in range(k):
+        vals, counts = np.unique(lab[z == c], return_counts=True)
+        out.append(str(vals[np.argmax(counts)]) if len(vals) else "")
+    return out
+
+
+@dataclass
+class ExtractionResult:
+    """What :func:`extract` returns: the ``library`` (labels of its primitives in
+    ``library.metadata["primitive_labels"]``), the fitted ``extractor`` (``None`` with
+    ``use_labels``), the ``delay`` used and the held-out RMS per delay tried."""
+
+    library: Any
+    extractor: Any
+    sequences: list[Any]
+    delay: int
+    delay_table: dict[int, float]
+    use_labels: bool
+
+    def summary(self) -> str:
+        lib = self.library
+        names = lib.metadata.get(PRIMITIVE_LABELS) or [""] * len(lib)
+        n = sum(len(sq.actions) for sq in self.sequences)
+        lines = [f"{len(self.sequences)} episodes, {n} steps "
+                 f"({', '.join(sorted({sq.dataset_id for sq in self.sequences}))}); "
+                 f"observations {list(lib.obs_keys or [])} (d_s={lib.d_s}), d_a={lib.d_a}",
+                 f"reaction delay: {self.delay} steps"
+                 + (" (held-out action RMS per delay: "
+                    + ", ".join(f"{d}: {v:.4f}" for d, v in self.delay_table.items()) + ")"
+                    if self.delay_table else " (given)"),
+                 f"{len(lib)} primitive(s) "
+                 + ("(one per recorded label)" if self.use_labels else "(unsupervised)") + ":"]
+        for k, p in enumerate(lib):
+            lines.append(f"  [{k}] {names[k] or '?':<14} rank {p.rank_} (excited sensor "
+                         f"directions), {p.n_samples_} steps, gap {p.gap_:.1f}, residual rms "
+                         f"{float(np.sqrt(np.mean(p.residual_rms_ ** 2))):.4f}")
+        return "\n".join(lines)
+
+
+def extract(
+    dataset_ids: str | Sequence[str],
+    obs_keys: Sequence[str] = ("gauges",),
+    lags: int | Sequence[int] | str = "auto",
+    use_labels: bool = False,
+    data_path: str | os.PathLike | None = None,
+    **extractor_kwargs: Any,
+) -> ExtractionResult:
+    """Primitives from recorded datasets. ``lags="auto"``: a single delay from
+    :func:`estimate_delay`; an int ``d`` means the single delay ``d`` (``[d]``); a list is
+    passed as is. ``use_labels``: one primitive per recorded label
+    (:func:`library_from_labels`); otherwise ``primordial.SkillExtractor`` segments without
+    labels (``extractor_kwargs`` go to it) and each primitive is named after the recorded label
+    most of its steps carry."""
+    from primordial import SkillExtractor
+
+    seqs = load_demonstrations(dataset_ids, obs_keys, data_path)
+    table: dict[int, float] = {}
+    if isinstance(lags, str):
+        if lags != "auto":
+            raise SkillsError(f"lags={lags!r}: use 'auto', a delay in steps, or a list.")
+        delay, table = estimate_delay(seqs)
+        lag_list: list[int] = [delay]
+    elif isinstance(lags, int | np.integer):
+        if lags < 0:
+            raise SkillsError(f"lags={lags}: a delay is >= 0 steps.")
+        lag_list = [int(lags)]
+    else:
+        lag_list = [int(v) for v in lags]
+    if use_labels:
+        lib, ext = library_from_labels(seqs, lag_list), None
+    else:
+        ext = SkillExtractor(lags=lag_list, **extractor_kwargs).fit(seqs)
+        lib = ext.library_
+        lib.metadata[PRIMITIVE_LABELS] = _majority_labels(ext.labels_, seqs, len(lib))
+    lib.metadata.update(_provenance(seqs, data_path))
+    return ExtractionResult(lib, ext, seqs, max(lag_list), table, use_labels)
+
+
+def _provenance(seqs: Sequence[Any], data_path: str | os.PathLike | None) -> dict[str, Any]:
+    """Datasets and the environment they were recorded in (for replay's defaults)."""
+    from sfm_envs.recording import load_dataset
+
+    ids = list(dict.fromkeys(sq.dataset_id for sq in seqs))
+    ds = load_dataset(ids[0], data_path=data_path)
+    spec = ds.env_spec
+    kwargs = {k: v for k, v in (dict(spec.kwargs) if spec is not None else {}).items()
+              if k != "render_mode"}
+    return {"datasets": ids, "env_id": None if spec is None else spec.id, "env_kwargs": kwargs}
+
+
+@dataclass
+class RecognitionResult:
+    """Per episode of a dataset: the ``segmentations`` (``primordial.Segmentation``), the
+    recorded ``truth`` labels and the ``predicted`` names (``"novel"`` where no primitive
+    explains the step); ``agreement`` is the fraction of steps whose name matches the truth."""
+
+    dataset_id: str
+    names: list[str]
+    segmentations: list[Any]
+    truth: list[np.ndarray]
+    predicted: list[np.ndarray]
+
+    @property
+    def agreement(self) -> float:
+        t, p = np.concatenate(self.truth), np.concatenate(self.predicted)
+        return float(np.mean(t == p)) if t.size else float("nan")
+
+    def summary(self) -> str:
+        t, p = np.concatenate(self.truth), np.concatenate(self.predicted)
+        lines = [f"{self.dataset_id}: {len(self.truth)} episodes, {t.size} steps; "
+                 f"primitives {self.names}",
+                 f"steps explained by no primitive (novel): {100 * np.mean(p == 'novel'):.1f} %"]
+        if np.any(t != ""):
+            lines.append(f"agreement with the recorded labels: {100 * self.agreement:.1f} %")
+            for lab in dict.fromkeys(t.tolist()):
+                m = t == lab
+                vals, counts = np.unique(p[m], return_counts=True)
+                share = ", ".join(f"{v} {100 * c / m.sum():.0f} %" for v, c in
+                                  sorted(zip(vals, counts, strict=True), key=lambda x: -x[1]))
+                lines.append(f"  recorded {lab or '(none)'!r} ({m.sum()} steps): {share}")
+        for k, seg in enumerate(self.segmentations[:3]):
+            runs = ", ".join(f"{a}-{b} {self.names[c] if c >= 0 else 'novel'}"
+                             for a, b, c in seg.segments[:8])
+            lines.append(f"  episode {k}: {runs}{' ...' if len(seg.segments) > 8 else ''}")
+        return "\n".join(lines)
+
+
+def _library(library: Any) -> Any:
+    from primordial import PrimitiveLibrary
+
+    if isinstance(library, str | os.PathLike):
+        return PrimitiveLibrary.load(library)
+    return library
+
+
+def recognize(dataset_id: str, library: Any, data_path: str | os.PathLike | None = None
+              ) -> RecognitionResult:
+    """Segment every episode of a recorded dataset with a library (or its JSON path) and
+    compare with the recorded operator labels."""
+    lib = _library(library)
+    names = list(lib.metadata.get(PRIMITIVE_LABELS) or [f"primitive {k}" for k in
+                                                        range(len(lib))])
+    if lib.obs_keys is None:
+        raise SkillsError("this library was fitted on flat arrays, not on dict observations; "
+                          "recognising a dataset needs a library extracted from datasets.")
+    seqs = load_demonstrations(dataset_id, lib.obs_keys, data_path)
+    if seqs[0].sensors.shape[1] != lib.d_s or seqs[0].actions.shape[1] != lib.d_a:
+        raise SkillsError(
+            f"{dataset_id} has {seqs[0].sensors.shape[1]} observation values "
+            f"({list(lib.obs_keys)}) and {seqs[0].actions.shape[1]} actions per step; the "
+            f"library needs {lib.d_s} and {lib.d_a}: use a library extracted from this sensor "
+            "and environment.")
+    segs = [lib.recognize({k: sq.sensors[:, sq.sensor_slices[k]] for k in lib.obs_keys},
+                          sq.actions) for sq in seqs]
+    lookup = np.array(names + ["novel"], dtype=object)
+    return RecognitionResult(dataset_id, names, segs,
+                             [np.asarray(sq.labels, dtype=str) for sq in seqs],
+                             [lookup[np.where(s.labels < 0, len(names), s.labels)].astype(str)
+                              for s in segs])
+
+
+def replay(
+    env_id: str,
+    library: Any,
+    episodes: int = 10,
+    seed: int = 1000,
+    env_kwargs: dict[str, Any] | None = None,
+    render_mode: str | None = None,
+) -> tuple[ReplaySummary, dict[str, float]]:
+    """Run a library's gate policy (``PrimitiveLibrary.policy``) on ``episodes`` random starts
+    (seeds ``seed, seed + 1, ...``) of ``env_id``. Environment settings default to those the
+    library's datasets were recorded with (``metadata["env_kwargs"]``, e.g. the task), updated
+    by ``env_kwargs``. Returns the summary and the share of steps each primitive acted."""
+    from primordial import ObservationSpaceError
+
+    if int(episodes) < 1:
+        raise SkillsError(f"episodes={episodes}: replay at least 1 episode.")
+    lib = _library(library)
+    names = list(lib.metadata.get(PRIMITIVE_LABELS) or [f"primitive {k}" for k in
+                                                        range(len(lib))])
+    kwargs = dict(lib.metadata.get("env_kwargs") or {}) \
+        if lib.metadata.get("env_id") == env_id else {}
+    kwargs.update(env_kwargs or {})
+    try:
+        env = gym.make(env_id, render_mode=render_mode, **kwargs)
+    except gym.error.Error as exc:
+        raise SkillsError(f"cannot make {env_id!r}: {exc} (ids: import sfm_envs; "
+                          "sfm_envs.ENV_IDS).") from exc
+    try:
+        try:
+            policy = lib.policy(env)
+        except ObservationSpaceError as exc:
+            raise SkillsError(f"{exc} (environment {env_id} {kwargs})") from exc
+        used = np.zeros(len(lib))
+
+        def on_step(e: gym.Env) -> None:
+            used[policy.last_primitive] += 1
+            if render_mode == "rgb_array":
+                e.render()
+
+        out = run_policy(env, policy, range(int(seed), int(seed) + int(episodes)),
+                         name="primitives", env_id=env_id, env_kwargs=kwargs, on_step=on_step)
+    finally:
+        env.close()
+    return out, {n: float(u / max(used.sum(), 1)) for n, u in zip(names, used, strict=True)}
