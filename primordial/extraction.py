@@ -22,14 +22,19 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from scipy.stats import chi2
 
 from primordial.data import as_demonstrations, delay_embed, normalize_lags, robust_scale
 from primordial.exceptions import NotFittedError, PrimordialError
 from primordial.gate import ObservationGate
 from primordial.library import PrimitiveLibrary
 from primordial.primitive import fit_primitive
-from primordial.recognition import NOVELTY_QUANTILE, novelty_thresholds
-from primordial.segmentation import default_window, segment
+from primordial.recognition import (
+    NOVELTY_QUANTILE,
+    calibrate_novelty_penalty,
+    novelty_thresholds,
+)
+from primordial.segmentation import OUTLIER_ALPHA, default_window, segment
 
 __all__ = ["SkillExtractor"]
 
@@ -105,22 +110,27 @@ class SkillExtractor:
         scale = np.concatenate([f_scale, a_scale])
         Xts = [np.concatenate([np.concatenate([F, A], 1) / scale, np.ones((F.shape[0], 1))], 1)
                for F, A in zip(F_list, A_list, strict=True)]
-        labels, _, seg_diag = segment(Xts, d_f, window, penalty, self.max_iter)
+        labels, _, inliers, seg_diag = segment(Xts, d_f, window, penalty, self.max_iter)
         k = max(int(z.max()) for z in labels) + 1
         Fc, Ac = np.concatenate(F_list), np.concatenate(A_list)
-        zc = np.concatenate(labels)
+        zc = np.where(np.concatenate(inliers), np.concatenate(labels), -1)
         layout = {"lags": lags, "obs_keys": keys, "obs_dims": dims, "d_s": d_s}
         prims = [fit_primitive(Fc[zc == c], Ac[zc == c], f_scale, a_scale, **layout)
                  for c in range(k)]
-        own = [np.take_along_axis(np.stack([p.mahalanobis(F, A) / d_a for p in prims], 1),
-                                  z[:, None], 1)[:, 0]
-               for F, A, z in zip(F_list, A_list, labels, strict=True)]
+        # Outlier steps (kept out of the fits) are clipped so a switch step does not set τ.
+        cap = float(chi2.ppf(1 - OUTLIER_ALPHA, d_a)) / d_a
+        own = [np.minimum(cap, np.take_along_axis(
+            np.stack([p.mahalanobis(F, A) / d_a for p in prims], 1), z[:, None], 1)[:, 0])
+            for F, A, z in zip(F_list, A_list, labels, strict=True)]
         tau = novelty_thresholds(own, labels, k, window, self.novelty_quantile)
+        nov_pen, nov_evidence = calibrate_novelty_penalty(
+            [o / tau[z] for o, z in zip(own, labels, strict=True)], penalty / d_a)
         gate = ObservationGate.fit(F_list, labels, k, f_scale) if k > 1 else None
         names = (list(keys) if keys is not None else None)
         self.library_ = PrimitiveLibrary(
             prims, obs_keys=names, obs_dims=dims, lags=lags, feature_scale=f_scale,
             action_scale=a_scale, thresholds=tau, switch_penalty=penalty, window=window,
+            novelty_penalty=nov_pen,
             gate_model=gate, metadata={"n_steps": n_total, "n_sequences": len(S_list)},
         )
         self.labels_ = labels
@@ -130,6 +140,7 @@ class SkillExtractor:
             "constant_channels": {"observations": np.flatnonzero(s_const).tolist(),
                                   "actions": np.flatnonzero(a_const).tolist()},
             "segmentation": seg_diag,
+            "novelty_penalty": {"value": nov_pen, "evidence": nov_evidence},
             "primitives": [{"rank": p.rank_, "singular_values": p.singular_values_,
                             "gap": p.gap_, "residual_rms": p.residual_rms_,
                             "n_samples": p.n_samples_, "noise_std": p.noise_std_,

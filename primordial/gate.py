@@ -81,7 +81,7 @@ class ObservationGate:
         out = np.empty((U.shape[0], self.n_primitives))
         for k in range(self.n_primitives):
             W = np.linalg.solve(self._chol[k], (U - self.means[k]).T)
-            out[:, k] = self._lognorm[k] - 0.5 * np.einsum("ij,ij->j", W, W)
+            out[:, k] = self._lognorm[k] - 0.5 * (W * W).sum(0)
         return out
 
     def initial_state(self) -> np.ndarray:

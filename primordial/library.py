@@ -8,6 +8,7 @@ File format (JSON, UTF-8)::
       "d_s": 8, "d_a": 6, "lags": [0],                                    # φ = [s_(t-l)]
       "feature_scale": [...], "action_scale": [...],                      # σ_φ (d_f,), σ_a (d_a,)
       "thresholds": [...], "switch_penalty": 8.7, "window": 27,           # recognition
+      "novelty_penalty": 1.45,
       "primitives": [{"K": ..., "b": ..., "residual_cov": ..., ...}, ...],
       "gate": {"means": ..., "covs": ..., "log_prior": ..., "stay": ..., "scale": ...} | null,
       "metadata": {...}
@@ -56,7 +57,8 @@ class PrimitiveLibrary:
     Attributes: ``primitives`` (list of :class:`Primitive`), ``obs_keys``/``obs_dims`` (dict
     flattening, ``None`` for flat arrays), ``d_s``, ``d_a``, ``lags``, ``feature_scale (d_f,)``,
     ``action_scale (d_a,)``, ``thresholds (K,)`` (novelty ``τ_k``), ``switch_penalty`` (``λ``),
-    ``window`` (``w``), ``gate_model`` (:class:`ObservationGate` or ``None``), ``metadata``.
+    ``window`` (``w``), ``novelty_penalty`` (``λ_n``), ``gate_model`` (:class:`ObservationGate`
+    or ``None``), ``metadata``.
     """
 
     def __init__(
@@ -71,6 +73,7 @@ class PrimitiveLibrary:
         thresholds: np.ndarray,
         switch_penalty: float,
         window: int,
+        novelty_penalty: float | None = None,
         gate_model: ObservationGate | None = None,
         metadata: Mapping[str, Any] | None = None,
     ) -> None:
@@ -87,6 +90,8 @@ class PrimitiveLibrary:
         self.thresholds = np.asarray(thresholds, dtype=np.float64).reshape(-1)
         self.switch_penalty = float(switch_penalty)
         self.window = int(window)
+        self.novelty_penalty = (self.switch_penalty / self.d_a if novelty_penalty is None
+                                else float(novelty_penalty))
         self.gate_model = gate_model
         self.metadata = dict(metadata or {})
         self._validate()
@@ -173,7 +178,7 @@ class PrimitiveLibrary:
         s = self.scores(observations, actions)
         logdets = np.array([np.linalg.slogdet(p.residual_cov_)[1] for p in self.primitives])
         return recognize_features(s, logdets, self.thresholds, self.switch_penalty, self.d_a,
-                                  novelty=novelty)
+                                  novelty=novelty, novelty_penalty=self.novelty_penalty)
 
     # -- gate and policy -------------------------------------------------------------------
     def gate_proba(self, observations: Any) -> np.ndarray:
@@ -221,6 +226,7 @@ class PrimitiveLibrary:
             "action_scale": self.action_scale.tolist(),
             "thresholds": self.thresholds.tolist(),
             "switch_penalty": self.switch_penalty, "window": self.window,
+            "novelty_penalty": self.novelty_penalty,
             "primitives": [p.to_dict() for p in self.primitives],
             "gate": None if self.gate_model is None else self.gate_model.to_dict(),
             "metadata": _jsonable(self.metadata),
@@ -250,7 +256,7 @@ class PrimitiveLibrary:
                 f"{VERSION}. Re-extract the primitives with this version (SkillExtractor().fit)."
             )
         need = ["obs_keys", "obs_dims", "d_s", "d_a", "lags", "feature_scale", "action_scale",
-                "thresholds", "switch_penalty", "window", "primitives", "gate"]
+                "thresholds", "switch_penalty", "window", "novelty_penalty", "primitives", "gate"]
         missing = [k for k in need if k not in data]
         if missing:
             raise PrimitiveFileError(f"{source} lacks {missing}: the file is incomplete; "
@@ -265,7 +271,8 @@ class PrimitiveLibrary:
             lib = cls(prims, obs_keys=keys, obs_dims=data["obs_dims"], lags=data["lags"],
                       feature_scale=data["feature_scale"], action_scale=data["action_scale"],
                       thresholds=data["thresholds"], switch_penalty=data["switch_penalty"],
-                      window=data["window"], gate_model=gate, metadata=data.get("metadata"))
+                      window=data["window"], novelty_penalty=data["novelty_penalty"],
+                      gate_model=gate, metadata=data.get("metadata"))
         except (KeyError, TypeError, ValueError, np.linalg.LinAlgError) as exc:
             raise PrimitiveFileError(
                 f"{source} is inconsistent ({type(exc).__name__}: {exc}); re-extract or re-save "

@@ -194,7 +194,7 @@ class Primitive:
         """``m_t = r_tᵀ Σ⁻¹ r_t (T,)`` of the residuals ``r = a - K φ - b``."""
         R = A - self.predict_features(F)
         W = np.linalg.solve(self._chol, R.T)
-        return np.einsum("ij,ij->j", W, W)
+        return (W * W).sum(0)
 
     def score(self, observations: Any, actions: np.ndarray) -> np.ndarray:
         """Per-step ``m_t / d_a (T,)`` (about 1 on data this primitive explains)."""

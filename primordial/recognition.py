@@ -9,10 +9,12 @@ Two penalised dynamic programmes:
 1. **Which primitive.** Viterbi over ``c_tk = d_a s_tk + log det Σ_k`` (``-2 log`` likelihood)
    with the training's switch penalty ``λ`` -> ``z_t``.
 2. **Explained or novel.** Viterbi over two states with costs ``s_(t,z_t) / τ_(z_t)`` (explained)
-   and ``1`` (novel), penalty ``λ / d_a``: a run is novel when its scores stay above the
-   threshold on average. ``τ_k`` is the ``quantile`` (default 99 %) of the training scores of
-   primitive ``k`` averaged over windows of ``w`` steps within its runs
-   (:func:`novelty_thresholds`), stored in the library file. Novel steps get label ``-1``.
+   and ``1`` (novel), penalty ``λ_n``: a run of ``L`` steps is novel when its mean ratio exceeds
+   ``1 + 2 λ_n / L``. ``λ_n`` is the smallest of ``(λ / d_a) × (1, 1.5, 2, 3, 4, 6)`` that flags
+   at most 0.2 % of the training steps (:func:`calibrate_novelty_penalty`). ``τ_k`` is the
+   ``quantile`` (default 99 %) of the training scores of primitive ``k`` averaged over windows
+   of ``w`` steps within its runs (:func:`novelty_thresholds`), stored in the library file.
+   Novel steps get label ``-1``.
 """
 
 from __future__ import annotations
@@ -24,10 +26,13 @@ import numpy as np
 
 from primordial.segmentation import viterbi
 
-__all__ = ["Segmentation", "runs", "novelty_thresholds", "recognize_features"]
+__all__ = ["Segmentation", "runs", "novelty_thresholds", "recognize_features", "novel_steps",
+           "calibrate_novelty_penalty"]
 
 #: Default quantile of the window-averaged training scores that sets the novelty threshold.
 NOVELTY_QUANTILE = 0.99
+#: Largest fraction of training steps the novelty DP may flag when its penalty is calibrated.
+NOVELTY_FALSE_ALARM = 0.002
 
 
 @dataclass
@@ -97,6 +102,28 @@ def novelty_thresholds(
     return tau
 
 
+def novel_steps(ratio: np.ndarray, penalty: float) -> np.ndarray:
+    """``(T,)`` bool: the two-state DP over ``[ratio_t, 1]`` with switch price ``penalty``."""
+    return viterbi(np.stack([ratio, np.ones_like(ratio)], axis=1), penalty) == 1
+
+
+def calibrate_novelty_penalty(
+    ratios: Sequence[np.ndarray], base: float, target: float = NOVELTY_FALSE_ALARM
+) -> tuple[float, list[tuple[float, float]]]:
+    """Smallest penalty ``base × f`` (``f`` in 1, 1.5, 2, 3, 4, 6) whose false-alarm fraction on
+    the training ratios ``s_(t,z_t)/τ_(z_t)`` is at most ``target``; with the evidence
+    ``[(penalty, fraction)]``. The largest candidate when none meets the target."""
+    total = sum(r.size for r in ratios)
+    evidence = []
+    for f in (1.0, 1.5, 2.0, 3.0, 4.0, 6.0):
+        pen = base * f
+        fa = sum(int(novel_steps(r, pen).sum()) for r in ratios) / max(total, 1)
+        evidence.append((pen, fa))
+        if fa <= target:
+            return pen, evidence
+    return evidence[-1][0], evidence
+
+
 def recognize_features(
     scores: np.ndarray,
     logdets: np.ndarray,
@@ -104,14 +131,14 @@ def recognize_features(
     switch_penalty: float,
     d_a: int,
     novelty: bool = True,
+    novelty_penalty: float | None = None,
 ) -> Segmentation:
     """Segment one sequence from its scores ``s (T, K)`` (see the module docstring)."""
     best = viterbi(d_a * scores + logdets[None, :], switch_penalty)
     ratio = scores[np.arange(scores.shape[0]), best] / thresholds[best]
     labels = best.copy()
     if novelty:
-        two = np.stack([ratio, np.ones_like(ratio)], axis=1)
-        novel = viterbi(two, switch_penalty / d_a) == 1
-        labels[novel] = -1
+        pen = switch_penalty / d_a if novelty_penalty is None else novelty_penalty
+        labels[novel_steps(ratio, pen)] = -1
     return Segmentation(labels=labels, segments=runs(labels), scores=scores, best=best,
                         novelty=ratio)

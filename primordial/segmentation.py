@@ -18,7 +18,8 @@ residual covariance ``Σ_k``; its cost of a step is ``c_tk = r_tᵀ Σ_k⁻¹ r_
    two windows. Windows that straddle a switch stay unassigned.
 4. **Penalised DP and refits.** Viterbi over steps with costs ``c_tk`` and a switch penalty
    ``λ`` (default ``log N``, the BIC price of one change point), refit, iterate until the labels
-   stop changing; primitives left with fewer than ``n_min`` steps are dropped.
+   stop changing; primitives left with fewer than ``n_min = max(10 (d_f + 1), w)`` steps are
+   dropped; outlier steps (beyond the 1 - 1e-4 point of ``χ²(d_a)``) stay out of the refits.
 5. **Model selection.** Merge two primitives when the merged TLS fit has the lower BIC
    (``Σ n_k log det Σ_k + (k P + n_switch) log N``, ``P = d_a (d_f + 1) + d_a (d_a + 1) / 2``), then
    back to 4. The BIC of the greedy merge path down to one primitive is the reported evidence.
@@ -40,6 +41,10 @@ __all__ = ["viterbi", "segment", "Model", "model_costs", "default_window"]
 LOCAL_RIDGE = 1e-3
 #: Tail probability of the pooled-cluster membership test.
 MEMBER_ALPHA = 1e-3
+#: Tail probability of ``χ²(d_a)`` beyond which a step is an outlier of its primitive.
+OUTLIER_ALPHA = 1e-4
+#: A primitive needs at least this many steps per parameter of each action's regression.
+MIN_STEPS_PER_PARAMETER = 10
 
 
 def default_window(d_f: int) -> int:
@@ -75,29 +80,45 @@ def model_costs(Xt: np.ndarray, models: Sequence[Model]) -> np.ndarray:
     """``c (T, k)``: ``r_tᵀ Σ_k⁻¹ r_t + log det Σ_k`` for augmented steps ``Xt (T, p+1)``."""
     out = np.empty((Xt.shape[0], len(models)))
     for k, m in enumerate(models):
-        W = np.linalg.solve(m.chol, m.W) @ Xt.T
-        out[:, k] = np.einsum("ij,ij->j", W, W) + m.logdet
+        R = Xt @ np.linalg.solve(m.chol, m.W).T
+        out[:, k] = (R * R).sum(1) + m.logdet
     return out
 
 
 def viterbi(costs: np.ndarray, penalty: float) -> np.ndarray:
-    """Labels ``z (T,)`` minimising ``Σ_t c[t, z_t] + penalty · #{t: z_t ≠ z_(t-1)}``."""
+    """Labels ``z (T,)`` minimising ``Σ_t c[t, z_t] + penalty · #{t: z_t ≠ z_(t-1)}``.
+
+    With one switch price for every pair, each step needs only the best previous state: ``O(T k)``
+    (plain Python floats, faster than numpy for the few states used here).
+    """
     T, k = costs.shape
-    if k == 1:
+    if k == 1 or T == 0:
         return np.zeros(T, dtype=int)
-    back = np.empty((T, k), dtype=np.int64)
-    v = costs[0].copy()
-    ar = np.arange(k)
+    rows = costs.tolist()
+    v = rows[0]
+    ks = range(k)
+    back: list[int] = [0] * T  # the best state at t-1 (where a switch into t comes from)
+    sw_rows: list[list[bool] | None] = [None] * T
     for t in range(1, T):
-        j = int(np.argmin(v))
-        switch = v[j] + penalty
-        stay = v <= switch
-        back[t] = np.where(stay, ar, j)
-        v = np.where(stay, v, switch) + costs[t]
+        m = min(v)
+        j = v.index(m)
+        back[t] = j
+        cap = m + penalty
+        row = rows[t]
+        flags = [v[i] > cap for i in ks]
+        if any(flags):
+            sw_rows[t] = flags
+            v = [(cap if f else vi) + ci for vi, ci, f in zip(v, row, flags, strict=True)]
+        else:
+            v = [vi + ci for vi, ci in zip(v, row, strict=True)]
     z = np.empty(T, dtype=int)
-    z[-1] = int(np.argmin(v))
+    cur = v.index(min(v))
     for t in range(T - 1, 0, -1):
-        z[t - 1] = back[t, z[t]]
+        z[t] = cur
+        flags = sw_rows[t]
+        if flags is not None and flags[cur]:
+            cur = back[t]
+    z[0] = cur
     return z
 
 
@@ -135,13 +156,14 @@ def segment(
     window: int,
     switch_penalty: float,
     max_iter: int = 20,
-) -> tuple[list[np.ndarray], list[Model], dict[str, Any]]:
-    """Labels ``[(T_i,)]`` and models of augmented scaled steps ``Xts = [(T_i, p+1)]``."""
+) -> tuple[list[np.ndarray], list[Model], list[np.ndarray], dict[str, Any]]:
+    """Labels ``[(T_i,)]``, models, inlier masks ``[(T_i,)]`` and diagnostics of augmented
+    scaled steps ``Xts = [(T_i, p+1)]``."""
     p = Xts[0].shape[1] - 1
     d_a = p - d_f
     w = window
     n_total = sum(X.shape[0] for X in Xts)
-    n_min = max(2 * (d_f + 1), w)
+    n_min = max(MIN_STEPS_PER_PARAMETER * (d_f + 1), w)
     G, index = _window_grams(Xts, w)
     N = G.shape[0]
     diag: dict[str, Any] = {"window": w, "n_windows": N, "switch_penalty": switch_penalty,
@@ -160,7 +182,8 @@ def segment(
         tau_seed = 2.0 * (1.0 + (d_f + 1) / dof)
         tau_member = float(chi2.ppf(1 - MEMBER_ALPHA, w * d_a) / (w * d_a))
         diag.update(local_noise_cov=sigma0, tau_seed=tau_seed, tau_member=tau_member)
-        clusters = _greedy_cover(S, G, d_f, w, d_a, tau_seed, tau_member)
+        min_windows = max(2, -(-n_min // w))
+        clusters = _greedy_cover(S, G, d_f, w, d_a, tau_seed, tau_member, min_windows)
         diag["greedy_clusters"] = len(clusters)
         for c, members in enumerate(clusters):
             for i, a, b in index[members]:
@@ -172,7 +195,8 @@ def segment(
     history = []
     merges = []
     while True:
-        labels, models, n_iter = _dp_refit(Xts, labels, d_f, switch_penalty, n_min, max_iter)
+        labels, models, n_iter, inliers = _dp_refit(Xts, labels, d_f, switch_penalty, n_min,
+                                                    max_iter)
         history.append(n_iter)
         path = _merge_path(models, labels, d_f, d_a, n_total)
         diag["bic_path"] = path
@@ -183,12 +207,13 @@ def segment(
         for z in labels:
             z[z == j] = i
             z[z > j] -= 1
-    diag.update(dp_iterations=history, merges=merges, n_primitives=len(models))
-    return labels, models, diag
+    diag.update(dp_iterations=history, merges=merges, n_primitives=len(models),
+                outliers=int(sum(int((~ok).sum()) for ok in inliers)))
+    return labels, models, inliers, diag
 
 
 def _greedy_cover(S: np.ndarray, G: np.ndarray, d_f: int, w: int, d_a: int,
-                  tau_seed: float, tau_member: float) -> list[np.ndarray]:
+                  tau_seed: float, tau_member: float, min_windows: int) -> list[np.ndarray]:
     N = S.shape[0]
     free = np.ones(N, dtype=bool)
     tried = np.zeros(N, dtype=bool)
@@ -202,7 +227,7 @@ def _greedy_cover(S: np.ndarray, G: np.ndarray, d_f: int, w: int, d_a: int,
         explained = S[np.ix_(seeds, U)] < tau_seed
         counts = explained.sum(1)
         best = int(np.argmax(counts))
-        if counts[best] < 2:
+        if counts[best] < min_windows:
             break
         tried[seeds[best]] = True
         members = U[explained[best]]
@@ -210,11 +235,11 @@ def _greedy_cover(S: np.ndarray, G: np.ndarray, d_f: int, w: int, d_a: int,
             model = Model(G[members].sum(0), d_f)
             score = Gf[U] @ model.quad().reshape(-1) / (w * d_a)
             new = U[score < tau_member * (1.0 + (d_f + 1) / (w * members.size))]
-            if np.array_equal(new, members) or new.size < 2:
+            if np.array_equal(new, members) or new.size < min_windows:
                 members = new
                 break
             members = new
-        if members.size < 2:
+        if members.size < min_windows:
             continue
         clusters.append(members)
         free[members] = False
@@ -238,16 +263,31 @@ def _fit_models(Xts: Sequence[np.ndarray], labels: Sequence[np.ndarray], d_f: in
 
 
 def _dp_refit(Xts, labels, d_f, penalty, n_min, max_iter):
-    labels = [z.copy() for z in labels]
+    """Viterbi and refits until the labels stop changing; steps whose Mahalanobis under their
+    own model exceeds the ``1 - OUTLIER_ALPHA`` point of ``χ²(d_a)`` (a glitch, a step at a
+    switch) are labelled but left out of the refit, since one such step can pull a TLS fit."""
+    d_a = Xts[0].shape[1] - 1 - d_f
+    cap = float(chi2.ppf(1 - OUTLIER_ALPHA, d_a))
+    fit_labels = [z.copy() for z in labels]
     models: list[Model] = []
+    inliers = [np.ones(X.shape[0], dtype=bool) for X in Xts]
     for it in range(1, max_iter + 1):
-        models, _ = _fit_models(Xts, labels, d_f, n_min)
-        new = [viterbi(model_costs(X, models), penalty) for X in Xts]
+        models, _ = _fit_models(Xts, fit_labels, d_f, n_min)
+        logdet = np.array([m.logdet for m in models])
+        new, inliers = [], []
+        for X in Xts:
+            c = model_costs(X, models)
+            z = viterbi(c, penalty)
+            own = c[np.arange(z.size), z] - logdet[z]
+            new.append(z)
+            inliers.append(own <= cap)
         changed = any(not np.array_equal(a, b) for a, b in zip(new, labels, strict=True))
         labels = new
+        fit_labels = [np.where(ok, z, -1) for z, ok in zip(labels, inliers, strict=True)]
         if not changed:
-            return labels, models, it
-    return labels, models, max_iter
+            models, _ = _fit_models(Xts, fit_labels, d_f, n_min)
+            return labels, models, it, inliers
+    return labels, models, max_iter, inliers
 
 
 def _n_switches(labels: Sequence[np.ndarray], i: int | None = None, j: int | None = None) -> int:

@@ -4,8 +4,9 @@ Primitive ``j`` acts as ``a* = K_j s* + b_j`` on a sensor signal ``s* = μ_j + E
 excitation ``ξ (r_j,)`` is a smooth AR(1) process of unit variance (``E_j (d_s, r_j)``: the
 excited directions; ``r_j = d_s`` for full excitation). The recorded ``s = s* + n_s`` and
 ``a = a* + n_a`` carry white noise whose standard deviation per channel is the channel's signal
-standard deviation times ``10^(-snr_db/20)`` (an operator's command and a gauge reading are
-both noisy). The controller may also depend on the past: ``a* = K_j s*_t + K'_j s*_(t-lag) + b_j``.
+standard deviation (pooled over the primitives, from the truth) times ``10^(-snr_db/20)`` (an
+operator's command and a gauge reading are both noisy). The controller may also depend on the
+past: ``a* = K_j s*_t + K'_j s*_(t-lag) + b_j``.
 Channel units: ``obs_units (d_s,)`` and ``act_units (d_a,)`` multiply the channels, so the truth
 in input units is ``diag(act_units) K diag(obs_units)⁻¹``.
 """
@@ -34,6 +35,30 @@ class SwitchingTruth:
     @property
     def n_primitives(self) -> int:
         return self.K.shape[0]
+
+    def signal_std(self, smooth: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
+        """Per-channel standard deviations ``(d_s,)``, ``(d_a,)`` of the noise-free signals,
+        pooled over the primitives with equal weight (the scale the SNR refers to)."""
+        k = self.n_primitives
+        ms, vs, ma, va = [], [], [], []
+        for j in range(k):
+            C = self.E[j] @ self.E[j].T
+            m_a = self.K[j] @ self.mu[j] + self.b[j]
+            C_a = self.K[j] @ C @ self.K[j].T
+            if self.K_lag is not None:
+                m_a = m_a + self.K_lag[j] @ self.mu[j]
+                cross = smooth**self.lag * self.K[j] @ C @ self.K_lag[j].T
+                C_a = C_a + self.K_lag[j] @ C @ self.K_lag[j].T + cross + cross.T
+            ms.append(self.mu[j])
+            vs.append(np.diag(C))
+            ma.append(m_a)
+            va.append(np.diag(C_a))
+
+        def pooled(means: list, variances: list) -> np.ndarray:
+            m = np.array(means)
+            return np.sqrt(np.mean(np.array(variances) + m**2, 0) - m.mean(0) ** 2)
+
+        return pooled(ms, vs), pooled(ma, va)
 
 
 def make_primitives(rng: np.random.Generator, k: int, d_s: int, d_a: int,
@@ -68,6 +93,7 @@ def simulate(
     lengths = np.full(n_sequences, n_steps // n_sequences)
     lengths[: n_steps % n_sequences] += 1
     S_out, A_out, z_out = [], [], []
+    sd_s, sd_a = truth.signal_std(smooth)
     for T in lengths:
         z = np.empty(T, dtype=int)
         t, prev = 0, -1
@@ -93,8 +119,8 @@ def simulate(
                 A[t] += truth.K_lag[j] @ S[max(t - truth.lag, 0)]
         if snr_db is not None:
             gain = 10 ** (-snr_db / 20)
-            S = S + rng.normal(size=S.shape) * S.std(0) * gain
-            A = A + rng.normal(size=A.shape) * A.std(0) * gain
+            S = S + rng.normal(size=S.shape) * sd_s * gain
+            A = A + rng.normal(size=A.shape) * sd_a * gain
         if obs_units is not None:
             S = S * obs_units
         if act_units is not None:
