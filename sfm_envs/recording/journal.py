@@ -179,15 +179,19 @@ class Journal:
         now = time.time()  # sortable: runs are recovered in the order they started
         run_id = (f"{time.strftime('%Y%m%dT%H%M%S', time.localtime(now))}."
                   f"{int(now * 1000) % 1000:03d}-{os.getpid()}-{secrets.token_hex(3)}")
-        path = base / run_id
-        path.mkdir()
-        lock = _try_lock(path / "lock")
+        # set up under a hidden name, locked, then renamed: a recovery never sees a run
+        # directory that is not locked by its living process or complete with run.json
+        tmp = base / f".new-{run_id}"
+        tmp.mkdir()
+        lock = _try_lock(tmp / "lock")
         info = {"format": FORMAT, "run_id": run_id, "pid": os.getpid(),
                 "host": socket.gethostname(), "started": time.strftime("%Y-%m-%d %H:%M:%S"),
                 **info}
         info["meta"] = {**info.get("meta", {}), "run_id": run_id}
         data = json.dumps(info, indent=1, default=_jsonable).encode()
-        write_durably(path / RUN_FILE, lambda f: f.write(data))
+        write_durably(tmp / RUN_FILE, lambda f: f.write(data))
+        path = base / run_id
+        os.rename(tmp, path)  # the lock is on the file, not the name: still held
         _fsync_dir(base)
         return cls(path, info, lock)
 
@@ -240,7 +244,7 @@ def interrupted_runs(root: Path) -> Iterator[Journal]:
     base = staging_root(root)
     if not base.is_dir():
         return
-    for path in sorted(p for p in base.iterdir() if p.is_dir()):
+    for path in sorted(p for p in base.iterdir() if p.is_dir() and not p.name.startswith(".")):
         lock = _try_lock(path / "lock")
         if lock is None:
             continue  # its process still records

@@ -208,6 +208,27 @@ def notice(data_path: str | os.PathLike | None = None) -> str | None:
     return "\n".join(lines)
 
 
+def _recover_run(j: Journal, root: Path) -> RecoveredRun:
+    res = RecoveredRun(j.run_id, j.info.get("dataset_id"), None, None,
+                       requested=j.info.get("episodes_requested"), in_progress=j.progress())
+    if j.episode_files():
+        if not j.info.get("env_spec") or not res.dataset_id:
+            raise ValueError(f"run {j.run_id} at {j.path} has no readable run.json; its "
+                             "episodes cannot be turned into a dataset.")
+        new_id, done = _free_id(root, res.dataset_id, j.run_id)
+        res.recovered_id, res.path = new_id, root / new_id
+        if done:
+            res.already_saved = True
+        else:
+            env = _recovery_env(j.info)
+            try:
+                _, res.episode_steps = build_dataset(j, new_id, env, root)
+            finally:
+                env.close()
+    j.remove()
+    return res
+
+
 def recover(data_path: str | os.PathLike | None = None, dataset_id: str | None = None,
             run_id: str | None = None, stream: TextIO | None = None) -> list[RecoveredRun]:
     """Turn every interrupted run (or those of ``dataset_id`` / ``run_id``) into a dataset.
@@ -227,25 +248,10 @@ def recover(data_path: str | os.PathLike | None = None, dataset_id: str | None =
                     run_id is not None and j.run_id != run_id):
                 j.release()
                 continue
-            res = RecoveredRun(j.run_id, j.info.get("dataset_id"), None, None,
-                               requested=j.info.get("episodes_requested"),
-                               in_progress=j.progress())
-            if j.episode_files():
-                if not j.info.get("env_spec") or not res.dataset_id:
-                    j.release()
-                    raise ValueError(f"run {j.run_id} at {j.path} has no readable run.json; "
-                                     "its episodes cannot be turned into a dataset.")
-                new_id, done = _free_id(root, res.dataset_id, j.run_id)
-                res.recovered_id, res.path = new_id, root / new_id
-                if done:
-                    res.already_saved = True
-                else:
-                    env = _recovery_env(j.info)
-                    try:
-                        _, res.episode_steps = build_dataset(j, new_id, env, root)
-                    finally:
-                        env.close()
-            j.remove()
+            try:
+                res = _recover_run(j, root)
+            finally:
+                j.release()
             print(res.describe(), file=out, flush=True)
             results.append(res)
     if not results:
