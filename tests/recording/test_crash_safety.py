@@ -19,8 +19,16 @@ import minari
 import numpy as np
 import pytest
 
-from sfm_envs.recording import record, record_main, recover, replay
+from sfm_envs.recording import (
+    RecordingInterrupted,
+    load_dataset,
+    record,
+    record_main,
+    recover,
+    replay,
+)
 from sfm_envs.recording.journal import Journal, staging_root
+from sfm_envs.teleop import ScriptedDevice
 
 WANDER = "sfm_envs/Wander-v0"
 STEPS = 100  # steps per episode of the killed runs
@@ -158,3 +166,47 @@ def test_staged_episode_round_trip_is_bitwise(tmp_path):
     assert back.infos["nested"]["k"].dtype == np.int64
     assert back.terminations == [False, False, True] and back.rewards == [0.5, 1.0, -2.0]
     assert not list(tmp_path.glob(".*.tmp"))  # written via a temporary name, renamed
+
+
+def test_finished_and_interrupted_runs_leave_no_staging(tmp_path):
+    root = tmp_path / "datasets"
+    record(WANDER, "test/wander/done-v0", episodes=2, max_episode_steps=10, progress=False,
+           data_path=root, stream=io.StringIO())
+    assert not any(staging_root(root).iterdir())
+
+    class CtrlC(ScriptedDevice):
+        def __init__(self, env):
+            super().__init__(env)
+            self.calls = 0
+
+        def action(self, obs):
+            self.calls += 1
+            if self.calls == 15:  # in the second episode
+                raise KeyboardInterrupt
+            return super().action(obs)
+
+    with pytest.raises(RecordingInterrupted):
+        record(WANDER, "test/wander/cut-v0", device=CtrlC, episodes=3, max_episode_steps=10,
+               progress=False, data_path=root, stream=io.StringIO())
+    assert not any(staging_root(root).iterdir())
+    assert load_dataset("test/wander/cut-v0", data_path=root).total_episodes == 1
+
+
+def test_a_save_that_fails_keeps_the_episodes_for_recover(tmp_path):
+    root = tmp_path / "datasets"
+    ds_id = "test/wander/race-v0"
+
+    class TakesTheId(ScriptedDevice):
+        """Another process takes the dataset id while this one records."""
+
+        def action(self, obs):
+            (root / ds_id / "data").mkdir(parents=True, exist_ok=True)
+            return super().action(obs)
+
+    with pytest.raises(RuntimeError, match=r"2 completed episode\(s\) are kept in") as info:
+        record(WANDER, ds_id, device=TakesTheId, episodes=2, max_episode_steps=10,
+               progress=False, data_path=root, stream=io.StringIO())
+    assert "sfm-record --recover" in str(info.value)
+    (res,) = recover(data_path=root, stream=io.StringIO())
+    assert res.recovered_id == "test/wander/race-v1" and res.episode_steps == [10, 10]
+    assert load_dataset(res.recovered_id, data_path=root).total_steps == 20
