@@ -1,0 +1,230 @@
+"""SkillExtractor on synthetic switching data with a known truth."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from conftest import excited_error, match_labels
+
+from primordial import PrimordialError, SkillExtractor
+from primordial.data import robust_scale
+from primordial.primitive import fit_primitive
+from primordial.synthetic import make_primitives, simulate
+
+
+def test_number_of_primitives_found_without_being_told(switching):
+    assert len(switching.lib) == 3
+    path = switching.ext.diagnostics_["segmentation"]["bic_path"]
+    # the evidence: BIC rises when any two of the three are merged
+    assert path[0]["k"] == 3 and path[1]["bic"] > path[0]["bic"]
+
+
+def test_controllers_close_to_truth_on_excited_directions(switching):
+    mapping, _ = match_labels(np.concatenate(switching.ext.labels_), np.concatenate(switching.z))
+    for i, j in mapping.items():
+        p = switching.lib[i]
+        assert p.rank_ == 8
+        # 30 dB noise on every channel (3.2 % of the signal), ~2,000 steps per primitive:
+        # measured 0.003-0.0045; the bound is ~3x that.
+        assert excited_error(p.K_, switching.truth.K[j], p.excited_directions_) < 0.015
+        assert np.allclose(p.b_, switching.truth.b[j], atol=0.05)
+
+
+def test_training_labels_match_truth(switching):
+    _, acc = match_labels(np.concatenate(switching.ext.labels_), np.concatenate(switching.z))
+    assert acc > 0.99  # measured 1.000
+    assert [z.shape for z in switching.ext.labels_] == [z.shape for z in switching.z]
+
+
+def test_held_out_recognition_matches_truth(switching):
+    S, A, z = switching.held_out
+    mapping, _ = match_labels(np.concatenate(switching.ext.labels_), np.concatenate(switching.z))
+    seg = switching.lib.recognize(S, A)
+    assert seg.scores.shape == (len(z), 3)
+    pred = np.array([mapping.get(int(v), -1) for v in seg.labels])
+    assert np.mean(pred == z) > 0.98  # measured 1.000
+    assert seg.novel_fraction < 0.02  # measured 0.0
+    assert seg.segments[0][0] == 0 and seg.segments[-1][1] == len(z)
+
+
+def test_unseen_primitive_flagged_as_novel(switching):
+    S, A, z = switching.novel
+    seg = switching.lib.recognize(S, A)
+    unseen = z == 3
+    assert np.mean(seg.labels[unseen] == -1) > 0.95  # measured 1.000
+    assert np.mean(seg.labels[~unseen] == -1) < 0.05  # measured 0.010, at the switches
+    assert np.all(seg.novelty[unseen].mean() > 10)
+
+
+def test_gate_chooses_from_observations_alone(switching):
+    S, _, z = switching.held_out
+    mapping, _ = match_labels(np.concatenate(switching.ext.labels_), np.concatenate(switching.z))
+    g = np.array([mapping[int(v)] for v in switching.lib.gate(S)])
+    # the primitives' sensor contexts overlap (means 2/sqrt(8) apart per channel): measured 0.79
+    assert np.mean(g == z) > 0.7
+    proba = switching.lib.gate_proba(S)
+    assert np.allclose(proba.sum(1), 1.0)
+
+
+def test_one_primitive_when_there_is_one():
+    rng = np.random.default_rng(3)
+    truth = make_primitives(rng, 2, 5, 3)
+    S, A, _ = simulate(rng, truth, 3000, snr_db=30, primitives=[1])
+    ext = SkillExtractor().fit(S, A)
+    assert len(ext.library_) == 1
+    assert np.all(ext.labels_[0] == 0)
+    assert excited_error(ext.library_[0].K_, truth.K[1], np.eye(5)) < 0.01
+
+
+def test_rank_deficient_excitation_reports_the_excited_subspace():
+    rng = np.random.default_rng(4)
+    truth = make_primitives(rng, 3, 8, 6, rank=4)
+    S, A, z = simulate(rng, truth, 6000, snr_db=30, n_sequences=2)
+    ext = SkillExtractor().fit(S, A)
+    lib = ext.library_
+    assert len(lib) == 3
+    mapping, acc = match_labels(np.concatenate(ext.labels_), np.concatenate(z))
+    assert acc > 0.99
+    for i, j in mapping.items():
+        p = lib[i]
+        assert p.rank_ == 4 and p.excited_directions_.shape == (4, 8)
+        # the excited subspace is the truth's: cosines of the principal angles near 1
+        cos = np.linalg.svd(p.excited_directions_ @ truth.E[j], compute_uv=False)
+        assert cos.min() > 0.99
+        assert excited_error(p.K_, truth.K[j], p.excited_directions_) < 0.015
+
+
+def test_tls_is_exact_on_noise_free_data_and_ols_is_biased_with_noisy_sensors():
+    rng = np.random.default_rng(5)
+    truth = make_primitives(rng, 1, 6, 3, rank=3)
+    S, A, _ = simulate(rng, truth, 500, snr_db=None)
+    p = fit_primitive(S[0], A[0], robust_scale(S[0])[0], robust_scale(A[0])[0])
+    assert p.rank_ == 3
+    assert excited_error(p.K_, truth.K[0], p.excited_directions_) < 1e-9
+    assert np.allclose(p.predict(S[0])[0], A[0], atol=1e-9)
+    # Errors in the sensor readings as well as in the actions (20 dB): TLS stays consistent,
+    # least squares is attenuated. Measured over 5 seeds: TLS 0.006-0.008, OLS 0.012-0.014.
+    truth = make_primitives(rng, 1, 8, 6)
+    S, A, _ = simulate(rng, truth, 3000, snr_db=20)
+    p = fit_primitive(S[0], A[0], robust_scale(S[0])[0], robust_scale(A[0])[0])
+    X = np.c_[S[0], np.ones(len(S[0]))]
+    K_ols = np.linalg.lstsq(X, A[0], rcond=None)[0][:-1].T
+    e_tls = excited_error(p.K_, truth.K[0], np.eye(8))
+    e_ols = excited_error(K_ols, truth.K[0], np.eye(8))
+    assert e_tls < 0.8 * e_ols
+
+
+def test_lags_recover_a_controller_that_depends_on_the_past():
+    rng = np.random.default_rng(6)
+    truth = make_primitives(rng, 2, 4, 2, lag_gain=1.0, lag=1)
+    S, A, z = simulate(rng, truth, 5000, snr_db=30, n_sequences=2)
+    ext = SkillExtractor(lags=1).fit(S, A)
+    lib = ext.library_
+    assert len(lib) == 2 and lib.lags == (0, 1)
+    mapping, acc = match_labels(np.concatenate(ext.labels_), np.concatenate(z))
+    assert acc > 0.99
+    for i, j in mapping.items():
+        K_true = np.concatenate([truth.K[j], truth.K_lag[j]], axis=1)
+        assert lib[i].K_.shape == (2, 8)
+        assert excited_error(lib[i].K_, K_true, lib[i].excited_directions_) < 0.03
+    # without the delay the same data are explained much worse
+    flat = SkillExtractor().fit(S, A).library_
+    rms_lag = max(p.residual_rms_.max() for p in lib)
+    rms_flat = min(p.residual_rms_.min() for p in flat)
+    assert rms_flat > 3 * rms_lag
+    # a single-step predict with its history buffer equals the sequence prediction
+    p = lib[0]
+    seq = p.predict(S[0][:50])[0]
+    steps = [p.predict(S[0][t], episode_start=(t == 0))[0] for t in range(50)]
+    assert np.allclose(seq, np.array(steps))
+
+
+def test_rescaling_a_channel_rescales_its_column_only(switching):
+    S = [s.copy() for s in switching.S]
+    for s in S:
+        s[:, 2] *= 1000.0
+    A = [a.copy() for a in switching.A]
+    for a in A:
+        a[:, 4] *= 0.01
+    ext2 = SkillExtractor().fit(S, A)
+    assert len(ext2.library_) == 3
+    for z1, z2 in zip(switching.ext.labels_, ext2.labels_, strict=True):
+        assert np.array_equal(z1, z2)
+    for p1, p2 in zip(switching.lib, ext2.library_, strict=True):
+        expect = p1.K_.copy()
+        expect[:, 2] /= 1000.0
+        expect[4] *= 0.01
+        assert np.allclose(p2.K_, expect, rtol=1e-6, atol=1e-12)
+        pred1 = p1.predict(switching.S[0])[0]
+        pred2 = p2.predict(S[0])[0]
+        pred2[:, 4] /= 0.01
+        assert np.allclose(pred1, pred2, rtol=1e-6, atol=1e-9)
+
+
+def test_constant_channel_is_reported_and_harmless(switching):
+    S = [np.c_[s[:, :3], np.full(len(s), 4096.0), s[:, 3:]] for s in switching.S]
+    ext = SkillExtractor().fit(S, switching.A)
+    assert ext.diagnostics_["constant_channels"]["observations"] == [3]
+    assert len(ext.library_) == 3
+    for p in ext.library_:
+        assert np.all(np.isfinite(p.K_)) and np.allclose(p.K_[:, 3], 0.0, atol=1e-9)
+    a0 = ext.library_[0].predict(S[0])[0]
+    assert np.all(np.isfinite(a0))
+
+
+def test_recorded_episodes_and_dict_observations_are_accepted(switching):
+    S, A = switching.S, switching.A
+    # SkillSequence-like: flattened sensors in the recording's key order with slices
+    eps = [SimpleNamespace(sensors=s[:, [5, 6, 7, 0, 1, 2, 3, 4]], actions=a,
+                           sensor_keys=("wrench", "gauges"),
+                           sensor_slices={"wrench": slice(0, 3), "gauges": slice(3, 8)})
+           for s, a in zip(S, A, strict=True)]
+    ext = SkillExtractor().fit(eps)
+    lib = ext.library_
+    assert lib.obs_keys == ("gauges", "wrench") and lib.obs_dims == (5, 3)  # sorted by default
+    for p1, p2 in zip(switching.lib, lib, strict=True):
+        assert np.allclose(p1.K_, p2.K_, rtol=1e-8, atol=1e-10)
+    # dict observations of (T, ...) arrays, keys chosen and ordered by obs_keys
+    dicts = [{"gauges": s[:, :5], "wrench": s[:, 5:], "junk": np.zeros((len(s), 2))} for s in S]
+    ext2 = SkillExtractor(obs_keys=["gauges", "wrench"]).fit(dicts, A)
+    assert ext2.library_.obs_keys == ("gauges", "wrench")
+    obs = {"gauges": S[0][:3, :5], "wrench": S[0][:3, 5:]}
+    assert np.allclose(ext2.library_[0].predict(obs)[0], switching.lib[0].predict(S[0][:3])[0])
+    # Minari-style episodes: T + 1 observations for T actions
+    minari = [SimpleNamespace(observations=np.r_[s, s[-1:]], actions=a)
+              for s, a in zip(S, A, strict=True)]
+    assert len(SkillExtractor().fit(minari).library_) == 3
+
+
+@pytest.mark.parametrize(
+    "obs, act, message",
+    [
+        ([np.zeros((10, 3))], [np.zeros((9, 2))], "10 observations but 9 actions"),
+        ([np.full((300, 3), np.nan)], [np.zeros((300, 2))], "NaN"),
+        ([np.ones((300, 3)), np.ones((300, 4))], [np.ones((300, 2))] * 2, "channels"),
+        ([np.ones((300, 3))], [np.ones((300, 2)), np.ones((300, 2))], "1 observation sequences"),
+        ([np.random.default_rng(0).normal(size=(12, 3))], [np.arange(24.0).reshape(12, 2)],
+         "too few"),
+        ([{"a": np.ones((300, 2))}, np.ones((300, 2))], [np.ones((300, 2))] * 2, "mix of dict"),
+    ],
+)
+def test_bad_input_errors(obs, act, message):
+    with pytest.raises(PrimordialError, match=message):
+        SkillExtractor().fit(obs, act)
+
+
+def test_bad_settings_and_missing_actions():
+    rng = np.random.default_rng(0)
+    S, A = [rng.normal(size=(400, 3))], [rng.normal(size=(400, 2))]
+    with pytest.raises(PrimordialError, match="lags"):
+        SkillExtractor(lags=[1, 1]).fit(S, A)
+    with pytest.raises(PrimordialError, match="window"):
+        SkillExtractor(window=3).fit(S, A)
+    with pytest.raises(PrimordialError, match="actions is missing"):
+        SkillExtractor().fit(S)
+    with pytest.raises(PrimordialError, match="obs_keys"):
+        SkillExtractor(obs_keys=["x"]).fit(S, A)
+    with pytest.raises(AttributeError, match="not fitted"):
+        SkillExtractor().predict(S, A)
