@@ -57,7 +57,7 @@ __all__ = [
     "TrueController", "true_controller", "MatingOperator", "mating_device",
     "load_demonstrations", "estimate_delay", "library_from_labels", "extract", "recognize",
     "replay", "run_policy", "ExtractionResult", "RecognitionResult", "ReplaySummary",
-    "EpisodeOutcome", "SkillsError",
+    "EpisodeOutcome", "SkillsError", "TaredPolicy",
 ]
 
 PRIMITIVE_LABELS = "primitive_labels"  # library metadata: the recorded label of each primitive
@@ -472,7 +472,9 @@ def _provenance(seqs: Sequence[Any], data_path: str | os.PathLike | None) -> dic
     spec = ds.env_spec
     kwargs = {k: v for k, v in (dict(spec.kwargs) if spec is not None else {}).items()
               if k != "render_mode"}
-    return {"datasets": ids, "env_id": None if spec is None else spec.id, "env_kwargs": kwargs}
+    first = np.mean([sq.sensors[0] for sq in seqs], axis=0)
+    return {"datasets": ids, "env_id": None if spec is None else spec.id, "env_kwargs": kwargs,
+            "first_observation": first.tolist()}
 
 
 @dataclass
@@ -590,3 +592,68 @@ def replay(
     finally:
         env.close()
     return out, {n: float(u / max(used.sum(), 1)) for n, u in zip(names, used, strict=True)}
+
+
+# -- transformations -------------------------------------------------------------------------
+class TaredPolicy:
+    """Re-tares a library policy on every episode's first observation (a frame change).
+
+    A primitive in raw counts carries the gravity load of its training set-up in its offset
+    ``b = b_0 - K z_tare``. In another set-up (a wall instead of a table: the tool horizontal, so
+    gravity acts along another sensor axis) the first reading differs; this wrapper feeds the
+    policy ``s_t + (s_ref - s_0)`` with ``s_ref (d_s,)`` the training set-up's mean first reading
+    (``library.metadata["first_observation"]``), i.e. ``b' = b + K (s_ref - s_0)``, so the
+    contact load is measured from the new rest load as the operator's own tare does. The surface
+    relative to the tool is the same (the tool is oriented toward it), so ``K`` itself is
+    unchanged: in the tool frame the frame change ``K' = R K R^T`` has ``R = I``.
+    """
+
+    def __init__(self, library: Any, env: gym.Env | None = None) -> None:
+        ref = library.metadata.get("first_observation")
+        if ref is None or np.shape(ref) != (library.d_s,):
+            raise SkillsError("the library has no metadata['first_observation'] (d_s,) to tare "
+                              "against; extract it with sfm_toolkit.skills.extract.")
+        self.library = library
+        self.reference = np.asarray(ref, dtype=float)
+        self.policy = library.policy(env)
+        self._offset: np.ndarray | None = None
+        dims = library.obs_dims or (library.d_s,)
+        self._slices = dict(zip(library.obs_keys or (), np.split(np.arange(library.d_s),
+                                                                 np.cumsum(dims)[:-1]),
+                                strict=False))
+
+    @property
+    def last_primitive(self) -> np.ndarray:
+        return self.policy.last_primitive
+
+    def predict(self, obs: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        """SB3 signature; ``episode_start`` (or the first call) takes the new tare."""
+        s = np.concatenate([np.asarray(obs[k], dtype=float).reshape(-1) for k in self._slices])
+        if self._offset is None or (episode_start is not None and bool(np.any(episode_start))):
+            self._offset = self.reference - s
+        shifted = dict(obs)
+        for k, idx in self._slices.items():
+            shifted[k] = (s[idx] + self._offset[idx]).reshape(np.shape(obs[k]))
+        return self.policy.predict(shifted, state, episode_start, deterministic)
+
+
+def carry_to_sensor(primitive: Any, cal_a: Any, cal_b: Any) -> Any:
+    """A primitive learned on sensor A's raw counts, for sensor B: per delay block
+    ``K_B = K_A C_A^+ C_B`` and ``b_B = b_A + sum_l (K_A,l z0_A - K_B,l z0_B)``, with
+    ``C (6, p)``, ``z0 (p,)`` the two ``calibration.Calibration`` objects (``w = C (z - z0)``):
+    the primitive's load-space controller ``K_A C_A^+`` read through B's calibration."""
+    from primordial import Primitive
+
+    C_a, C_b = np.asarray(cal_a.matrix_), np.asarray(cal_b.matrix_)
+    if C_a.shape[0] != C_b.shape[0] or C_a.shape[1] != primitive.d_s:
+        raise SkillsError(f"calibrations {C_a.shape} (A) and {C_b.shape} (B) must map the "
+                          f"primitive's {primitive.d_s} counts to the same loads.")
+    M = np.linalg.pinv(C_a) @ C_b  # (p_a, p_b): counts of A per count of B, on the loads
+    blocks = np.split(primitive.K_, len(primitive.lags), axis=1)
+    K_b = [Kl @ M for Kl in blocks]
+    b = primitive.b_ + sum(Kl @ cal_a.bias_ - Kb @ cal_b.bias_
+                           for Kl, Kb in zip(blocks, K_b, strict=True))
+    return Primitive(np.concatenate(K_b, axis=1), b, primitive.residual_cov_,
+                     lags=primitive.lags, obs_keys=primitive.obs_keys,
+                     obs_dims=primitive.obs_dims, d_s=C_b.shape[1])

@@ -1,0 +1,159 @@
+"""``sfm-skills``: extract, recognise and replay sensorimotor primitives from recorded datasets.
+
+::
+
+    sfm-skills extract DATASET_ID [DATASET_ID ...] -o skills.json [--obs-keys gauges]
+               [--lags auto|D|D1,D2,...] [--use-labels] [--overwrite] [--data-path DIR]
+    sfm-skills recognize DATASET_ID skills.json [--data-path DIR]
+    sfm-skills replay ENV_ID skills.json [--episodes N] [--seed S] [--render human|rgb_array]
+               [--env-kwargs JSON]
+
+``extract`` fits primitives ``a = K s + b`` on the datasets' observations ``--obs-keys`` (raw
+gauges by default) and actions: unsupervised (``primordial.SkillExtractor``: the number of
+primitives and their switches from the data) or, with ``--use-labels``, one primitive per
+recorded operator label. ``--lags auto`` estimates the operator's reaction delay. It prints the
+primitives (rank = excited sensor directions, steps, residual) and writes the library JSON.
+``recognize`` segments every episode of a dataset and compares with the recorded labels.
+``replay`` runs the library's gate policy on random starts of an environment (by default with
+the settings the datasets were recorded with, e.g. the task) and prints the success rate.
+Bad input ends with a one-line error on stderr saying what to do, and exit code 2.
+The work is done by :mod:`sfm_toolkit.skills`. See ``docs/skills.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+__all__ = ["main", "build_parser", "CLIError"]
+
+PROG = "sfm-skills"
+
+
+class CLIError(ValueError):
+    """Bad command-line input; the message says how to fix it."""
+
+
+def _lags(text: str) -> int | list[int] | str:
+    if text == "auto":
+        return "auto"
+    try:
+        values = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--lags {text!r}: use 'auto', a delay in steps (4) or a comma list (0,4)") from None
+    if any(v < 0 for v in values):
+        raise argparse.ArgumentTypeError(f"--lags {text!r}: delays are >= 0 steps")
+    return values[0] if len(values) == 1 else values
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    ex = sub.add_parser("extract", help="primitives from recorded datasets -> JSON library")
+    ex.add_argument("datasets", nargs="+", metavar="DATASET_ID")
+    ex.add_argument("-o", "--output", type=Path, required=True, help="library JSON to write")
+    ex.add_argument("--obs-keys", default="gauges",
+                    help="comma list of observation keys (default: gauges, the raw counts)")
+    ex.add_argument("--lags", type=_lags, default="auto",
+                    help="'auto' (estimate the reaction delay), a delay D, or a list D1,D2")
+    ex.add_argument("--use-labels", action="store_true",
+                    help="one primitive per recorded operator label (supervised)")
+    ex.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    ex.add_argument("--data-path", type=Path, default=None, help="datasets root")
+    rec = sub.add_parser("recognize", help="segment a dataset with a library")
+    rec.add_argument("dataset", metavar="DATASET_ID")
+    rec.add_argument("library", type=Path, metavar="SKILLS_JSON")
+    rec.add_argument("--data-path", type=Path, default=None, help="datasets root")
+    rep = sub.add_parser("replay", help="run a library's policy in an environment")
+    rep.add_argument("env_id", metavar="ENV_ID")
+    rep.add_argument("library", type=Path, metavar="SKILLS_JSON")
+    rep.add_argument("--episodes", type=int, default=10)
+    rep.add_argument("--seed", type=int, default=1000, help="seed of the first random start")
+    rep.add_argument("--render", choices=("human", "rgb_array"), default=None)
+    rep.add_argument("--env-kwargs", default=None,
+                     help='JSON env settings over the recorded ones, e.g. \'{"surface": "wall"}\'')
+    return parser
+
+
+def _extract(args: argparse.Namespace) -> None:
+    from sfm_toolkit.skills import extract
+
+    out: Path = args.output
+    if out.exists() and not args.overwrite:
+        raise CLIError(f"{out} exists; pass --overwrite to replace it or choose another -o.")
+    if out.suffix != ".json":
+        raise CLIError(f"-o {out}: the library is JSON; name it e.g. skills.json.")
+    keys = [k for k in args.obs_keys.split(",") if k]
+    if not keys:
+        raise CLIError("--obs-keys is empty; give observation keys, e.g. --obs-keys gauges.")
+    result = extract(args.datasets, obs_keys=keys, lags=args.lags, use_labels=args.use_labels,
+                     data_path=args.data_path)
+    print(result.summary())
+    try:
+        result.library.save(out)
+    except OSError as exc:
+        raise CLIError(f"cannot write {out}: {exc.strerror or exc}; check the directory.") from exc
+    print(f"wrote {out}")
+
+
+def _recognize(args: argparse.Namespace) -> None:
+    from sfm_toolkit.skills import recognize
+
+    print(recognize(args.dataset, args.library, data_path=args.data_path).summary())
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from sfm_toolkit.skills import replay
+
+    if args.episodes < 1:
+        raise CLIError(f"--episodes {args.episodes}: replay at least 1 episode.")
+    kwargs = None
+    if args.env_kwargs:
+        try:
+            kwargs = json.loads(args.env_kwargs)
+        except json.JSONDecodeError as exc:
+            raise CLIError(f"--env-kwargs is not valid JSON ({exc}); e.g. "
+                           "'{\"surface\": \"wall\"}'.") from exc
+        if not isinstance(kwargs, dict):
+            raise CLIError("--env-kwargs must be a JSON object of env settings.")
+    import sfm_envs  # noqa: F401 - registers the environments
+
+    summary, used = replay(args.env_id, args.library, episodes=args.episodes, seed=args.seed,
+                           env_kwargs=kwargs, render_mode=args.render)
+    print(summary.describe())
+    print("steps acted by each primitive: "
+          + ", ".join(f"{k} {100 * v:.0f} %" for k, v in used.items()))
+    for e in summary.episodes:
+        tilt = "" if e.final_tilt_deg is None else f", tilt {e.final_tilt_deg:.2f} deg"
+        print(f"  seed {e.seed}: {'success' if e.success else 'FAILED'} after {e.steps} steps, "
+              f"peak {e.peak_force:.1f} N, final {e.final_force:.1f} N{tilt}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``sfm-skills``; returns the exit code (0 ok, 2 bad input)."""
+    args = build_parser().parse_args(argv)
+    from sfm_envs.recording import DatasetError
+
+    try:
+        if args.command == "extract":
+            _extract(args)
+        elif args.command == "recognize":
+            _recognize(args)
+        else:
+            return _replay(args)
+    except (ValueError, DatasetError, OSError) as exc:
+        # CLIError, SkillsError, primordial's errors (ValueError subclasses), a missing or
+        # malformed dataset, a missing library file
+        message = " ".join(str(exc).split())
+        print(f"{PROG}: error: {message}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
