@@ -1,0 +1,48 @@
+"""A real X display for GUI tests: Xvfb on a free display number, keys typed with xdotool.
+
+The tests skip only where ``Xvfb`` or ``xdotool`` is not on PATH (``.ci/run`` installs the
+Debian packages xvfb and xdotool, so CI runs them).
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from gui_session import free_display
+
+
+@pytest.fixture(scope="session")
+def display() -> Iterator[str]:
+    """``":N"``, an Xvfb display of this test session (stopped at its end)."""
+    missing = [tool for tool in ("Xvfb", "xdotool") if shutil.which(tool) is None]
+    if missing:
+        pytest.skip(f"{' and '.join(missing)} not on PATH: GUI tests need the Debian packages "
+                    "xvfb and xdotool (apt-get install -y xvfb xdotool; .ci/run does this)")
+    for _attempt in range(3):  # another process may take the number between check and start
+        n = free_display()
+        proc = subprocess.Popen(["Xvfb", f":{n}", "-screen", "0", "1280x1024x24", "-nolisten",
+                                 "tcp"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        sock = Path(f"/tmp/.X11-unix/X{n}")
+        t0 = time.monotonic()
+        while not sock.exists() and proc.poll() is None and time.monotonic() - t0 < 20:
+            time.sleep(0.05)
+        if proc.poll() is None and sock.exists():
+            break
+        proc.kill()
+        proc.wait()
+    else:
+        pytest.fail("Xvfb did not start on any of three display numbers.")
+    try:
+        yield f":{n}"
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
