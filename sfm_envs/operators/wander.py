@@ -40,7 +40,8 @@ Human imperfection: the teacher acts on the observation ``delay_steps`` old (def
 0.2 s at 20 Hz, a human reaction time), the meander is always present (a seeded property of the
 operator), and with ``deterministic=False`` white noise (``noise_std``, 0.05 of full speed) is
 added to each wheel. Escape durations, turn angles and the meander come from the operator's own
-generator (``seed``).
+generator (``seed``). Delay, meander (the base class's wander), noise and seeding are the shared
+plumbing of :class:`sfm_envs.operators.base.Operator`.
 
 The naive controller, :class:`NaiveAvoider`
 -------------------------------------------
