@@ -33,6 +33,10 @@ __all__ = ["Primitive", "fit_primitive", "tls_from_moments", "COV_FLOOR"]
 #: well-posed for Mahalanobis scores.
 COV_FLOOR = 1e-8
 
+#: Iterations and relative floor of the per-channel noise estimate (:func:`channel_noise_weights`).
+NOISE_ITER = 30
+NOISE_FLOOR = 1e-4
+
 #: A rank whose feature block ``V_φ`` has a singular value below this is not a graph over the
 #: features (a direction of pure action noise): the rank is lowered.
 MIN_GRAPH_SV = 0.05
@@ -59,40 +63,90 @@ def tls_from_moments(
     return {"K": K, "b": b, "rank": r, "basis": Vr, "sv": sv}
 
 
+def channel_noise_weights(
+    Z: np.ndarray, d_f: int, rank: int, max_iter: int = NOISE_ITER
+) -> tuple[np.ndarray, int]:
+    """Per-channel noise weights ``ω (p,)`` of scaled data ``Z (n, p)`` for a rank-``r`` TLS.
+
+    TLS is consistent when the noise is the same in every channel; the channel scaling only
+    equalises the *spread*. Fixed point: fit on ``Z / ω``, take each channel's residual variance
+    ``ρ_j`` off the rank-``r`` subspace ``V_r``, divide by ``1 - h_j`` (``h_j = ‖V_r[j]‖²``, the
+    share of isotropic noise the subspace absorbs) for the noise variance ``ψ_j``, and set
+    ``ω_j ← ω_j √ψ_j`` (geometric mean 1, at least ``√NOISE_FLOOR max ω``). Noisy sensors
+    and actions keep ``ω ≈ 1`` (TLS); noise-free sensors get small ``ω`` and the fit tends to least
+    squares of ``a`` on ``φ``. Returns ``ω`` and the iterations used.
+    """
+    p = Z.shape[1]
+    w = np.ones(p)
+    for it in range(1, max_iter + 1):
+        gram, mean = gram_moments(Z / w, center=True)
+        V = tls_from_moments(mean, gram, d_f, rank)["basis"]
+        resid = gram - V @ (V.T @ gram)
+        resid = resid - (resid @ V) @ V.T
+        rho = np.clip(np.diag(resid), 0.0, None)
+        h = np.sum(V * V, axis=1)
+        psi = rho / np.maximum(1.0 - h, MIN_GRAPH_SV)
+        if not np.any(psi > 0):
+            return w, it
+        new = w * np.sqrt(psi)  # noise std of each channel in the units of Z
+        new = np.maximum(new, np.sqrt(NOISE_FLOOR) * new.max())
+        new /= np.exp(np.mean(np.log(new)))
+        change = np.max(np.abs(np.log(new / w)))
+        w = new
+        if change < 1e-3:
+            return w, it
+    return w, max_iter
+
+
 def fit_primitive(
     F: np.ndarray,
     A: np.ndarray,
     feature_scale: np.ndarray,
     action_scale: np.ndarray,
+    noise_weighting: bool = True,
     **layout: Any,
 ) -> Primitive:
     """Fit one primitive on its steps: ``F (n, d_f)``, ``A (n, d_a)`` in input units.
 
     ``feature_scale (d_f,)`` and ``action_scale (d_a,)`` are the channel divisors ``σ``;
+    ``noise_weighting``: re-weight channels by their estimated noise
+    (:func:`channel_noise_weights`) after the rank is chosen on the spread-scaled data;
     ``layout`` (lags, obs_keys, obs_dims, d_s) is passed to :class:`Primitive`.
     """
     n, d_f = F.shape
     if n < 3:
         raise PrimordialError(f"a primitive needs at least 3 steps, got {n}.")
     scale = np.concatenate([feature_scale, action_scale])
-    Z = np.concatenate([F, A], axis=1) / scale
+    X = np.concatenate([F, A], axis=1)
+    # centre directly (not through the Gram, whose cancellation would give a constant channel a
+    # spurious variance), and make channels that are constant on these steps exactly zero
+    x_mean = X.mean(axis=0)
+    Z = (X - x_mean) / scale
+    Z[:, np.ptp(X, axis=0) == 0] = 0.0
     gram, mean = gram_moments(Z, center=True)
-    tls = tls_from_moments(mean, gram, d_f)
+    rank = tls_from_moments(mean, gram, d_f)["rank"]
+    if noise_weighting:
+        omega, _ = channel_noise_weights(Z, d_f, rank)
+        scale = scale * omega
+        Z = Z / omega
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        fac = factorize(Z, rank=tls["rank"], center=True, method="gram", check_finite=False)
+        fac = factorize(Z, rank=rank, center=True, method="gram", check_finite=False)
     Vr = fac.basis
-    r = fac.rank
+    f_scale, a_scale = scale[:d_f], scale[d_f:]
     Ks = Vr[d_f:] @ np.linalg.pinv(Vr[:d_f])
-    bs = fac.mean[d_f:] - Ks @ fac.mean[:d_f]
-    R = Z[:, d_f:] - Z[:, :d_f] @ Ks.T - bs
-    cov_s = R.T @ R / n + COV_FLOOR * np.eye(A.shape[1])
-    K = action_scale[:, None] * Ks / feature_scale[None, :]
-    b = action_scale * bs
-    cov = action_scale[:, None] * cov_s * action_scale[None, :]
-    q, _ = np.linalg.qr(feature_scale[:, None] * Vr[:d_f])
+    bc = fac.mean[d_f:] - Ks @ fac.mean[:d_f]  # offset of the centred data (about 0)
+    bs = bc + x_mean[d_f:] / a_scale - Ks @ (x_mean[:d_f] / f_scale)
+    R = Z[:, d_f:] - Z[:, :d_f] @ Ks.T - bc
+    cov_s = R.T @ R / n
+    K = a_scale[:, None] * Ks / f_scale[None, :]
+    b = a_scale * bs
+    cov = a_scale[:, None] * cov_s * a_scale[None, :]
+    # the floor in units of the action spread (the weights may be far from 1)
+    cov += COV_FLOOR * np.diag(action_scale**2)
+    q, _ = np.linalg.qr(f_scale[:, None] * Vr[:d_f])
     return Primitive(
-        K, b, cov, excited_directions=q.T, rank=r, singular_values=fac.singular_values,
+        K, b, cov, excited_directions=q.T, rank=fac.rank, singular_values=fac.singular_values,
         gap=fac.gap, n_samples=n, noise_std=fac.diagnostics["noise_std"], **layout,
     )
 

@@ -85,9 +85,11 @@ def simulate(
     obs_units: np.ndarray | None = None,
     act_units: np.ndarray | None = None,
     primitives: list[int] | None = None,
+    sensor_noise: bool = True,
 ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
     """``([S_i (T_i, d_s)], [A_i (T_i, d_a)], [z_i (T_i,)])`` switching among ``primitives``
-    (default all), ``n_steps`` in total split into ``n_sequences``; ``snr_db=None``: no noise."""
+    (default all), ``n_steps`` in total split into ``n_sequences``; ``snr_db=None``: no noise;
+    ``sensor_noise=False``: noise on the actions only (the case least squares is made for)."""
     k, d_a, d_s = truth.K.shape
     use = list(range(k)) if primitives is None else list(primitives)
     lengths = np.full(n_sequences, n_steps // n_sequences)
@@ -119,7 +121,8 @@ def simulate(
                 A[t] += truth.K_lag[j] @ S[max(t - truth.lag, 0)]
         if snr_db is not None:
             gain = 10 ** (-snr_db / 20)
-            S = S + rng.normal(size=S.shape) * sd_s * gain
+            if sensor_noise:
+                S = S + rng.normal(size=S.shape) * sd_s * gain
             A = A + rng.normal(size=A.shape) * sd_a * gain
         if obs_units is not None:
             S = S * obs_units

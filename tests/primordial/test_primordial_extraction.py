@@ -228,3 +228,20 @@ def test_bad_settings_and_missing_actions():
         SkillExtractor(obs_keys=["x"]).fit(S, A)
     with pytest.raises(AttributeError, match="not fitted"):
         SkillExtractor().predict(S, A)
+
+
+def test_noise_weighting_tends_to_least_squares_when_the_sensors_are_clean():
+    rng = np.random.default_rng(8)
+    truth = make_primitives(rng, 1, 8, 6)
+    errs = []
+    for _ in range(3):
+        S, A, _ = simulate(rng, truth, 3000, snr_db=20, sensor_noise=False)
+        fs, fa = robust_scale(S[0])[0], robust_scale(A[0])[0]
+        weighted = fit_primitive(S[0], A[0], fs, fa)
+        plain = fit_primitive(S[0], A[0], fs, fa, noise_weighting=False)
+        K_ols = np.linalg.lstsq(np.c_[S[0], np.ones(3000)], A[0], rcond=None)[0][:-1].T
+        errs.append([excited_error(K, truth.K[0], np.eye(8))
+                     for K in (weighted.K_, plain.K_, K_ols)])
+    w, p, o = np.mean(errs, axis=0)
+    # measured: weighted 1.01x least squares, plain TLS 1.31x (it treats the clean sensors as noisy)
+    assert w < 1.1 * o and p > 1.2 * o
