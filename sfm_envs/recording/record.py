@@ -244,9 +244,9 @@ def record(
                            render_mode="human" if human else None)
         env = SpecOverride(raw_env, clean_spec(raw_env))
         ctx = RecordingContext()
-        dt = control_period(env)
+        dt = control_period(raw_env)
         try:  # set-up errors (a device that cannot start) are raised as they are
-            dev, device_name = _make_device(device, env, task, seed, stochastic)
+            dev, device_name = _make_device(device, raw_env, task, seed, stochastic)
             callback = make_step_callback(ctx)()
         except BaseException:
             env.close()
