@@ -57,7 +57,7 @@ __all__ = [
     "TrueController", "true_controller", "MatingOperator", "mating_device",
     "load_demonstrations", "estimate_delay", "library_from_labels", "extract", "recognize",
     "replay", "run_policy", "ExtractionResult", "RecognitionResult", "ReplaySummary",
-    "EpisodeOutcome", "SkillsError", "TaredPolicy",
+    "EpisodeOutcome", "SkillsError", "TaredPolicy", "carry_to_sensor",
 ]
 
 PRIMITIVE_LABELS = "primitive_labels"  # library metadata: the recorded label of each primitive
@@ -638,22 +638,23 @@ class TaredPolicy:
         return self.policy.predict(shifted, state, episode_start, deterministic)
 
 
-def carry_to_sensor(primitive: Any, cal_a: Any, cal_b: Any) -> Any:
-    """A primitive learned on sensor A's raw counts, for sensor B: per delay block
-    ``K_B = K_A C_A^+ C_B`` and ``b_B = b_A + sum_l (K_A,l z0_A - K_B,l z0_B)``, with
-    ``C (6, p)``, ``z0 (p,)`` the two ``calibration.Calibration`` objects (``w = C (z - z0)``):
-    the primitive's load-space controller ``K_A C_A^+`` read through B's calibration."""
-    from primordial import Primitive
 
-    C_a, C_b = np.asarray(cal_a.matrix_), np.asarray(cal_b.matrix_)
-    if C_a.shape[0] != C_b.shape[0] or C_a.shape[1] != primitive.d_s:
-        raise SkillsError(f"calibrations {C_a.shape} (A) and {C_b.shape} (B) must map the "
-                          f"primitive's {primitive.d_s} counts to the same loads.")
-    M = np.linalg.pinv(C_a) @ C_b  # (p_a, p_b): counts of A per count of B, on the loads
-    blocks = np.split(primitive.K_, len(primitive.lags), axis=1)
-    K_b = [Kl @ M for Kl in blocks]
-    b = primitive.b_ + sum(Kl @ cal_a.bias_ - Kb @ cal_b.bias_
-                           for Kl, Kb in zip(blocks, K_b, strict=True))
-    return Primitive(np.concatenate(K_b, axis=1), b, primitive.residual_cov_,
-                     lags=primitive.lags, obs_keys=primitive.obs_keys,
-                     obs_dims=primitive.obs_dims, d_s=C_b.shape[1])
+def carry_to_sensor(library: Any, cal_a: Any, cal_b: Any, key: str = "gauges") -> Any:
+    """A one-primitive library learned on sensor A's raw counts, for sensor B: its primitive
+    through ``primordial.transform.change_sensor`` (``K_B = K_A C_A^+ C_B``, the bias moved
+    through both calibrations, ``calibration.Calibration`` objects), as a library again so that
+    ``.policy(env)`` acts on B's environment."""
+    from primordial import PrimitiveLibrary
+    from primordial.transform import change_sensor
+
+    if len(library) != 1:
+        raise SkillsError(f"carry_to_sensor takes a one-primitive library (got {len(library)}); "
+                          "carry each primitive with primordial.transform.change_sensor.")
+    prim = change_sensor(library[0], cal_a, cal_b, obs=key)
+    return PrimitiveLibrary(
+        [prim], obs_keys=prim.obs_keys, obs_dims=prim.obs_dims, lags=prim.lags,
+        feature_scale=np.ones(prim.d_f), action_scale=library.action_scale,
+        thresholds=library.thresholds, switch_penalty=library.switch_penalty,
+        window=library.window, metadata={**library.metadata, "sensor_change": {
+            "from": getattr(cal_a, "metadata", {}).get("sensor"),
+            "to": getattr(cal_b, "metadata", {}).get("sensor")}})
