@@ -191,3 +191,15 @@ def test_policy_checks_the_env_spaces(contact):
     env2.action_space = Box(-1, 1, (3,))
     with pytest.raises(ObservationSpaceError, match="d_a=2"):
         lib.policy(env2)
+
+
+def test_primordial_imports_no_simulator_learning_or_dataset_package():
+    import subprocess
+    import sys
+
+    code = ("import sys, primordial, primordial.transform, primordial.synthetic; "
+            "bad = [m for m in sys.modules if m.split('.')[0] in "
+            "('pybullet', 'gymnasium', 'torch', 'stable_baselines3', 'minari', 'sfm_envs', "
+            "'jax')]; print(bad)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
