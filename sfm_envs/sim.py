@@ -60,6 +60,19 @@ with quiet_c_output():
     import pybullet  # noqa: E402 - its build-time banner goes to /dev/null
 from pybullet_utils.bullet_client import BulletClient  # noqa: E402
 
+#: window size of the GUI (``connect`` options). Software OpenGL (Mesa llvmpipe, e.g. under
+#: Xvfb) spends its time per pixel; benchmarks/gui_frame_rate.py measures the settings below.
+GUI_OPTIONS = "--width=800 --height=600"
+#: ``configureDebugVisualizer`` flags set on a GUI connection: no side panels, no shadow pass,
+#: no RGB/depth/segmentation preview windows (each is a render of its own every frame)
+GUI_VISUALIZER_FLAGS: dict[int, int] = {
+    pybullet.COV_ENABLE_GUI: 0,
+    pybullet.COV_ENABLE_SHADOWS: 0,
+    pybullet.COV_ENABLE_RGB_BUFFER_PREVIEW: 0,
+    pybullet.COV_ENABLE_DEPTH_BUFFER_PREVIEW: 0,
+    pybullet.COV_ENABLE_SEGMENTATION_MARK_PREVIEW: 0,
+}
+
 
 class Simulation:
     """One physics world.
@@ -94,14 +107,16 @@ class Simulation:
         self.gravity = float(gravity)
         self.gui = bool(gui)
         if gui:
-            self.client: BulletClient | None = BulletClient(connection_mode=pybullet.GUI)
+            self.client: BulletClient | None = BulletClient(
+                connection_mode=pybullet.GUI, options=GUI_OPTIONS)
         else:
             with quiet_c_output():
                 self.client = BulletClient(connection_mode=pybullet.DIRECT)
         self._configure()
         self._step_fn = self.client.stepSimulation
         if gui:
-            self.client.configureDebugVisualizer(pybullet.COV_ENABLE_GUI, 0)
+            for flag, value in GUI_VISUALIZER_FLAGS.items():
+                self.client.configureDebugVisualizer(flag, value)
 
     def _configure(self) -> None:
         """Empty the world and apply this object's gravity and engine settings."""
