@@ -70,3 +70,116 @@ def test_true_controller_refuses_joint_velocity_control():
             true_controller(env)
     finally:
         env.close()
+
+
+# -- on recorded datasets --------------------------------------------------------------------
+class _Quiet:
+    def write(self, _text):
+        return 0
+
+    def flush(self):
+        pass
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """Guarded moves (12 + 4 held out) and matings (8 + 3 held out), with the operator's noise."""
+    from sfm_envs.recording import record
+    from sfm_toolkit.skills import mating_device
+
+    root = tmp_path_factory.mktemp("puma_skills")
+    common = {"data_path": root, "progress": False, "stochastic": True, "stream": _Quiet()}
+    record(PUMA, "sfm/p-guarded/train-v0", task="guarded_move", episodes=12, seed=0, **common)
+    record(PUMA, "sfm/p-guarded/test-v0", task="guarded_move", episodes=4, seed=500, **common)
+    record(PUMA, "sfm/p-mating/train-v0", task="accommodate", device=mating_device(seed=0),
+           episodes=8, seed=0, **common)
+    record(PUMA, "sfm/p-mating/test-v0", task="accommodate", device=mating_device(seed=9),
+           episodes=3, seed=500, **common)
+    return root
+
+
+@pytest.fixture(scope="module")
+def guarded_library(recorded):
+    from sfm_toolkit.skills import extract
+
+    return extract("sfm/p-guarded/train-v0", use_labels=True, data_path=recorded)
+
+
+def test_extracted_guarded_move_matches_the_true_controller(recorded, guarded_library):
+    from sfm_toolkit.skills import load_demonstrations
+
+    result = guarded_library
+    assert result.delay == 4  # estimated from the data: the operator's 80 ms
+    assert min(result.delay_table, key=result.delay_table.get) == 4
+    assert result.delay_table[4] < 0.9 * min(v for d, v in result.delay_table.items() if d != 4)
+    prim = result.library[0]
+    env = gym.make(PUMA, task="guarded_move")
+    tc = true_controller(env)
+    env.close()
+    test = load_demonstrations("sfm/p-guarded/test-v0", data_path=recorded)
+    S = [sq.sensors[np.maximum(np.arange(len(sq.sensors)) - 4, 0)] for sq in test]
+    Sc = np.concatenate([s - s.mean(0) for s in S])
+    k_err = np.linalg.norm(Sc @ (prim.K_ - tc.K).T) / np.linalg.norm(Sc @ tc.K.T)
+    assert k_err < 0.12  # benchmark: 6.4 % from 12 demonstrations (34 s)
+    a_hat = np.concatenate([prim.predict(sq.sensors)[0] for sq in test])
+    a_true = np.concatenate([tc.actions(sq.sensors) for sq in test])
+    assert np.linalg.norm(a_hat - a_true) / np.linalg.norm(a_true) < 0.08  # benchmark 4.4 %
+
+
+def test_recognize_a_recorded_dataset(recorded):
+    from sfm_toolkit.skills import extract, recognize
+
+    lib = extract("sfm/p-mating/train-v0", use_labels=True, data_path=recorded).library
+    assert lib.metadata["primitive_labels"] == ["guarded_move", "accommodate"]
+    rec = recognize("sfm/p-mating/test-v0", lib, data_path=recorded)
+    assert len(rec.segmentations) == 3
+    assert all(len(p) == len(t) for p, t in zip(rec.predicted, rec.truth, strict=True))
+    assert rec.agreement > 0.5
+    # once in contact and rotating, the accommodation is told from the guarded move
+    t, p = np.concatenate(rec.truth), np.concatenate(rec.predicted)
+    assert np.mean(p[t == "accommodate"] == "guarded_move") < 0.2
+
+
+def test_retared_guarded_move_works_against_the_wall(guarded_library):
+    from sfm_toolkit.skills import TaredPolicy, run_policy
+
+    lib = guarded_library.library
+    env = gym.make(PUMA, task="guarded_move", surface="wall")
+    try:
+        plain = run_policy(env, lib.policy(env), [1000, 1001])
+        tared = run_policy(env, TaredPolicy(lib, env), [1000, 1001])
+    finally:
+        env.close()
+    assert all(e.success for e in tared.episodes)
+    f_plain = np.mean([e.final_force for e in plain.episodes])
+    f_tared = np.mean([e.final_force for e in tared.episodes])
+    # the table's gravity tare (the 0.1 kg adapter along the tool axis) biases the plain one
+    assert abs(f_tared - 10.0) < 0.5 < abs(f_plain - 10.0)
+
+
+def test_sensor_change_through_true_calibrations(guarded_library):
+    from sfm_toolkit.skills import carry_to_sensor, run_policy
+
+    class TrueCalibration:
+        def __init__(self, env):
+            s = env.unwrapped.sensor
+            self.matrix_, self.bias_, self.metadata = s.true_calibration_matrix, s.true_bias, {}
+
+    lib = guarded_library.library
+    env_a = gym.make(PUMA, task="guarded_move", sensor_seed=0)
+    env_b = gym.make(PUMA, task="guarded_move", sensor_seed=1)
+    try:
+        lib_b = carry_to_sensor(lib, TrueCalibration(env_a), TrueCalibration(env_b))
+        # the carried controller is the learned load-space controller read through B
+        tc_a, tc_b = true_controller(env_a), true_controller(env_b)
+        err_a = np.linalg.norm(lib[0].K_ - tc_a.K) / np.linalg.norm(tc_a.K)
+        err_b = np.linalg.norm(lib_b[0].K_ - tc_b.K) / np.linalg.norm(tc_b.K)
+        assert err_b < 1.5 * err_a + 1e-9
+        assert np.linalg.norm(lib[0].K_ - tc_b.K) / np.linalg.norm(tc_b.K) > 0.5
+        carried = run_policy(env_b, lib_b.policy(env_b), [1000, 1001])
+        plain = run_policy(env_b, lib.policy(env_b), [1000, 1001])
+    finally:
+        env_a.close()
+        env_b.close()
+    assert all(e.success for e in carried.episodes)
+    assert not any(e.success for e in plain.episodes)
