@@ -41,16 +41,20 @@ def quiet_c_output() -> Iterator[None]:
         if stream is not None:
             with contextlib.suppress(Exception):
                 stream.flush()
-    saved: list[int] = []
+    saved: list[tuple[int, int]] = []
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:
         for fd in (1, 2):
-            saved.append(os.dup(fd))
+            try:
+                copy = os.dup(fd)
+            except OSError:  # closed (a daemon): nothing to silence there
+                continue
+            saved.append((fd, copy))
             os.dup2(devnull, fd)
         yield
     finally:
         _LIBC.fflush(None)
-        for fd, copy in zip((1, 2), saved, strict=False):
+        for fd, copy in saved:
             os.dup2(copy, fd)
             os.close(copy)
         os.close(devnull)
