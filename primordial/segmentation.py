@@ -23,6 +23,9 @@ residual covariance ``Σ_k``; its cost of a step is ``c_tk = r_tᵀ Σ_k⁻¹ r_
 5. **Model selection.** Merge two primitives when the merged TLS fit has the lower BIC
    (``Σ n_k log det Σ_k + (k P + n_switch) log N``, ``P = d_a (d_f + 1) + d_a (d_a + 1) / 2``), then
    back to 4. The BIC of the greedy merge path down to one primitive is the reported evidence.
+6. **Splits.** If at least ``n_min`` steps are outliers of every primitive (a primitive acting in
+   runs shorter than a window never seeds step 3), a new primitive is seeded from them and kept
+   when the BIC falls and no merge undoes it (at most ``MAX_SPLITS`` times).
 """
 
 from __future__ import annotations
@@ -45,6 +48,8 @@ MEMBER_ALPHA = 1e-3
 OUTLIER_ALPHA = 1e-4
 #: A primitive needs at least this many steps per parameter of each action's regression.
 MIN_STEPS_PER_PARAMETER = 10
+#: At most this many primitives seeded from unexplained steps after the greedy cover.
+MAX_SPLITS = 3
 
 
 def default_window(d_f: int) -> int:
@@ -207,9 +212,43 @@ def segment(
         for z in labels:
             z[z == j] = i
             z[z > j] -= 1
-    diag.update(dp_iterations=history, merges=merges, n_primitives=len(models),
+    splits = []
+    for _ in range(MAX_SPLITS):
+        trial = _split_outliers(Xts, labels, models, inliers, d_f, switch_penalty, n_min,
+                                max_iter, n_total)
+        if trial is None or trial[4][0]["bic"] >= path[0]["bic"] or (
+                len(trial[4]) > 1 and trial[4][1]["bic"] < trial[4][0]["bic"]):
+            break
+        splits.append((int(sum(int((~ok).sum()) for ok in inliers)),
+                       path[0]["bic"] - trial[4][0]["bic"]))
+        labels, models, inliers, n_iter, path = trial
+        history.append(n_iter)
+        diag["bic_path"] = path
+    diag.update(dp_iterations=history, merges=merges, splits=splits, n_primitives=len(models),
                 outliers=int(sum(int((~ok).sum()) for ok in inliers)))
     return labels, models, inliers, diag
+
+
+def _split_outliers(Xts, labels, models, inliers, d_f, penalty, n_min, max_iter, n_total):
+    """Seed one more primitive from the steps no primitive explains (a primitive whose runs are
+    shorter than a window never seeds the greedy cover); ``None`` when there are too few."""
+    out = [~ok for ok in inliers]
+    if sum(int(m.sum()) for m in out) < n_min:
+        return None
+    gram = sum(X[m].T @ X[m] for X, m in zip(Xts, out, strict=True))
+    try:
+        Model(gram, d_f)
+    except np.linalg.LinAlgError:
+        return None
+    k = len(models)
+    seeded = [np.where(m, k, z) for z, m in zip(labels, out, strict=True)]
+    new_labels, new_models, n_iter, new_inliers = _dp_refit(Xts, seeded, d_f, penalty, n_min,
+                                                            max_iter)
+    if len(new_models) <= k:
+        return None
+    d_a = Xts[0].shape[1] - 1 - d_f
+    path = _merge_path(new_models, new_labels, d_f, d_a, n_total)
+    return new_labels, new_models, new_inliers, n_iter, path
 
 
 def _greedy_cover(S: np.ndarray, G: np.ndarray, d_f: int, w: int, d_a: int,

@@ -245,3 +245,19 @@ def test_noise_weighting_tends_to_least_squares_when_the_sensors_are_clean():
     w, p, o = np.mean(errs, axis=0)
     # measured: weighted 1.01x least squares, plain TLS 1.31x (it treats the clean sensors as noisy)
     assert w < 1.1 * o and p > 1.2 * o
+
+
+def test_a_primitive_acting_in_runs_shorter_than_a_window_is_found():
+    rng = np.random.default_rng(11)
+    truth = make_primitives(rng, 3, 6, 3)
+    pieces = []
+    for piece in range(40):  # long runs of 0 and 1, each followed by a 10-19 step burst of 2
+        pieces.append(simulate(rng, truth, int(rng.integers(150, 300)), snr_db=30,
+                               primitives=[piece % 2]))
+        pieces.append(simulate(rng, truth, int(rng.integers(10, 20)), snr_db=30, primitives=[2]))
+    S, A, z = (np.concatenate([p[i][0] for p in pieces]) for i in range(3))
+    ext = SkillExtractor().fit([S], [A])
+    assert ext.diagnostics_["segmentation"]["greedy_clusters"] == 2  # the bursts seed nothing
+    assert len(ext.library_) == 3 and len(ext.diagnostics_["segmentation"]["splits"]) == 1
+    _, acc = match_labels(ext.labels_[0], z)
+    assert acc > 0.99  # measured 1.000
