@@ -115,8 +115,12 @@ def replay_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--data-path", default=None)
     p.add_argument("--no-state-restore", action="store_true",
                    help="skip the state-restore replay")
-    p.add_argument("--no-warm-up", action="store_true",
-                   help="do not replay the episodes before the first requested one")
+    warm = p.add_mutually_exclusive_group()
+    warm.add_argument("--warm-up", dest="warm_up", action="store_true", default=False,
+                      help="first replay the episodes before the first requested one, "
+                           "unreported (for an environment whose reset depends on its past)")
+    warm.add_argument("--no-warm-up", dest="warm_up", action="store_false",
+                      help="replay only the requested episodes (the default)")
     p.add_argument("--video-stride", type=int, default=None,
                    help="keep every n-th frame (default 1; GIFs thinned to <= 1000 frames)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -124,7 +128,7 @@ def replay_main(argv: Sequence[str] | None = None) -> int:
     try:
         report = replay(a.dataset_id, episodes=a.episode, render=a.render, video=a.video,
                         data_path=a.data_path, state_restore=not a.no_state_restore,
-                        warm_up=not a.no_warm_up, progress=not a.no_progress,
+                        warm_up=a.warm_up, progress=not a.no_progress,
                         video_stride=a.video_stride)
     except (DatasetError, ValueError, RuntimeError) as exc:
         print(f"sfm-replay: error: {exc}", file=sys.stderr)

@@ -148,7 +148,7 @@ def replay(
     data_path: str | os.PathLike | None = None,
     state_restore: bool = True,
     realtime: bool | None = None,
-    warm_up: bool = True,
+    warm_up: bool = False,
     progress: bool = False,
     video_stride: int | None = None,
 ) -> ReplayReport:
@@ -167,12 +167,10 @@ def replay(
     state_restore:
         Also run the state-restore replay (in a second, headless environment).
     warm_up:
-        Replay the episodes before the first requested one too (not reported), so that every
-        replayed episode finds the simulator with the same history as when it was recorded.
-        Needed where an environment's reset is not independent of earlier episodes (seen in
-        Wander-v0 with a fixed ``arena_seed``: ``restoreState`` does not restore the sleeping
-        state of the movable boxes). ``False`` replays each requested episode in a fresh
-        history.
+        Replay the episodes before the first requested one too (not reported), for an
+        environment whose reset is not independent of earlier episodes. Every environment of
+        ``sfm_envs`` repeats an episode whatever ran before (Wander-v0 rebuilds its world at
+        reset; ``tests/envs/test_determinism.py``), so the default is ``False``.
     progress:
         Show a progress bar (stderr), one tick per replayed episode.
     video_stride:

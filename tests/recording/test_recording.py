@@ -198,16 +198,19 @@ def test_episode_options_are_stored_and_replayed(root):
     assert replay(ds_id).exact
 
 
-def test_single_episode_replay_in_a_fixed_arena_is_exact_with_warm_up(root):
-    # Wander-v0 with a fixed arena restores a saved state at reset; restoreState does not
-    # restore the boxes' sleeping state, so episode k depends on the episodes before it. The
-    # replay re-runs them first (warm_up) and is then exact.
+def test_single_episode_replay_in_a_fixed_arena_is_exact_without_warm_up(root):
+    # Wander-v0 with a fixed arena used to restore a saved state at reset, and restoreState did
+    # not restore the boxes' sleeping state, so episode k depended on the episodes before it.
+    # The world is now rebuilt at every reset: episode 2 replays exactly on its own, and the
+    # optional warm-up (episodes 0 and 1 first, unreported) gives the same.
     ds_id = "test/wander/fixed-v0"
     record(WANDER, ds_id, episodes=3, seed=3, max_episode_steps=200,
            env_kwargs={"arena_seed": 7}, progress=False)
-    report = replay(ds_id, episodes=[2])
-    assert [e.episode for e in report.episodes] == [2] and report.warm_up_episodes == 2
+    report = replay(ds_id, episodes=[2], state_restore=False)
+    assert [e.episode for e in report.episodes] == [2] and report.warm_up_episodes == 0
     assert report.exact, report.describe()
+    warmed = replay(ds_id, episodes=[2], state_restore=False, warm_up=True)
+    assert warmed.warm_up_episodes == 2 and warmed.exact, warmed.describe()
 
 
 # -- interruption ---------------------------------------------------------------------------------
