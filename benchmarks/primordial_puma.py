@@ -157,11 +157,19 @@ def extraction_curve(ids: dict[str, str], data: Path, controllers: dict[str, Any
                 f"{100 * e['K_proj']:>11.1f}% {100 * e['pred']:>7.1f}% "
                 f"{100 * e['pred_recorded']:>10.1f}% {100 * e['floor']:>5.1f}% | "
                 f"{n_prim!s:>19} {100 * eu['K_weighted']:>5.1f}% {100 * eu['pred']:>5.1f}%")
+        # the spread at about 60 s: disjoint sets of demonstrations of that length
+        k60 = max(1, len(first_n_seconds(train, 60.0)))
+        sets = [train[i:i + k60] for i in range(0, len(train) - k60 + 1, k60)]
+        spread = [errors(library_from_labels(q, [delay])[0], controllers[task], test,
+                         controllers) for q in sets]
+        say(f"disjoint sets of {k60} demonstrations (about 60 s): K err (excited) "
+            + ", ".join(f"{100 * e['K_weighted']:.1f}" for e in spread) + " %; pred err "
+            + ", ".join(f"{100 * e['pred']:.1f}" for e in spread) + " %")
         hit = [r["seconds"] for r in rows if r["K_weighted"] <= 0.05 and r["pred"] <= 0.05]
         say("target (K err and pred err within 5 % from <= 60 s): "
             + (f"first met at {hit[0]:.0f} s" if hit else "not met in the range measured")
             + (" -> MET" if hit and hit[0] <= 60 else " -> NOT MET"))
-        out[task] = {"delay": delay, "delay_table": table, "rows": rows}
+        out[task] = {"delay": delay, "delay_table": table, "rows": rows, "spread_60s": spread}
     return out
 
 
