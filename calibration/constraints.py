@@ -37,6 +37,7 @@ from calibration.exceptions import InsufficientExcitationError, NotPositiveDefin
 __all__ = [
     "Ellipsoid",
     "fit_quadric",
+    "fit_quadric_moments",
     "refine_radial",
     "refine_orthogonal",
     "monomial_exponents",
@@ -150,8 +151,19 @@ def fit_quadric(
     Gaussian noise on each coordinate; when given, the moments are corrected for it (adjusted
     least squares), which makes the estimate consistent.
     """
-    n, d = x.shape
-    raw = _raw_moments(x)
+    return fit_quadric_moments(_raw_moments(x), x.shape[1], centered=centered,
+                               noise_var=noise_var)
+
+
+def fit_quadric_moments(
+    raw: dict[tuple[int, ...], float],
+    d: int,
+    *,
+    centered: bool,
+    noise_var: np.ndarray | None = None,
+) -> Ellipsoid:
+    """:func:`fit_quadric` from the sample moments ``raw[α] = mean(x^α)`` (``|α| <= 4``) of
+    ``x (n, d)``: all the linear fit needs, so accumulated statistics can feed it."""
     monomials = [e for e in monomial_exponents(d, 2) if sum(e) == 2]
     if centered:
         monomials += [e for e in monomial_exponents(d, 1) if sum(e) == 1]
