@@ -10,7 +10,8 @@ display and measures
     realtime=True)`` with nobody at the keys, for ``--steps`` steps (from the first to the last
     poll of the keys, so the reset that builds the world is not counted); it keeps up
     when this equals the control rate (Wander-v0: 20 Hz, PumaWrist-v0: 50 Hz, FingerPress-v0:
-    100 Hz);
+    100 Hz). The first seconds after the window opens are slower (measured: 45 ms of work per
+    Wander step, then 6.5 ms), so ``steady`` gives the rate over the second half of the steps;
 ``render fps``
     frames the OpenGL driver drew per second during the run, read from Mesa's own counter
     (``GALLIUM_HUD=fps`` with ``GALLIUM_HUD_DUMP_DIR``; needs a Gallium driver such as
@@ -112,8 +113,9 @@ def child(env_id: str, setting: str, seconds: float, steps: int) -> dict[str, fl
                          data_path=data, realtime=True, max_episode_steps=steps,
                          progress=False)
     assert len(stamps) == summary.steps == steps, (len(stamps), summary.steps, steps)
+    half = stamps[len(stamps) // 2:]
     return {"free": free, "teleop": (len(stamps) - 1) / (stamps[-1] - stamps[0]),
-            "target": 1.0 / dt}
+            "steady": (len(half) - 1) / (half[-1] - half[0]), "target": 1.0 / dt}
 
 
 def measure(env_id: str, setting: str, seconds: float, steps: int,
@@ -141,7 +143,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--envs", nargs="*", default=None, help="env ids (default: all)")
     p.add_argument("--seconds", type=float, default=5.0, help="length of the free loop")
-    p.add_argument("--steps", type=int, default=100, help="steps of the teleop loop")
+    p.add_argument("--steps", type=int, default=200, help="steps of the teleop loop")
     p.add_argument("--settings", nargs="*", default=["old", "new"], choices=SETTINGS)
     p.add_argument("--child", default=None, help=argparse.SUPPRESS)
     p.add_argument("--setting", default="new", choices=SETTINGS, help=argparse.SUPPRESS)
@@ -157,12 +159,12 @@ def main() -> None:
         print(f"PyBullet GUI under Xvfb {display} (Mesa llvmpipe): free loop {a.seconds:g} s, "
               f"teleop loop {a.steps} steps; load average {os.getloadavg()[0]:.1f}")
         print(f"{'environment':<24} {'setting':<8} {'free steps/s':>12} "
-              f"{'teleop steps/s':>14} {'control Hz':>10} {'render fps':>10}")
+              f"{'teleop steps/s':>14} {'steady':>7} {'control Hz':>10} {'render fps':>10}")
         for env_id in env_ids:
             for setting in a.settings:
                 r = measure(env_id, setting, a.seconds, a.steps, display)
                 print(f"{env_id:<24} {setting:<8} {r['free']:12.1f} {r['teleop']:14.1f} "
-                      f"{r['target']:10.0f} {r['fps']:10.1f}", flush=True)
+                      f"{r['steady']:7.1f} {r['target']:10.0f} {r['fps']:10.1f}", flush=True)
     finally:
         xvfb.terminate()
         xvfb.wait(timeout=10)

@@ -64,11 +64,13 @@ with quiet_c_output():
     import pybullet  # noqa: E402 - its build-time banner goes to /dev/null
 from pybullet_utils.bullet_client import BulletClient  # noqa: E402
 
-#: window size of the GUI (``connect`` options). Software OpenGL (Mesa llvmpipe, e.g. under
-#: Xvfb) spends its time per pixel; benchmarks/gui_frame_rate.py measures the settings below.
+#: window size of the GUI (``connect`` options): small enough to leave room for the terminal
+#: with the key map beside it (the frame rate measured the same at PyBullet's 1024 x 768)
 GUI_OPTIONS = "--width=800 --height=600"
 #: ``configureDebugVisualizer`` flags set on a GUI connection: no side panels, no shadow pass,
-#: no RGB/depth/segmentation preview windows (each is a render of its own every frame)
+#: no RGB/depth/segmentation previews. With software OpenGL (Mesa llvmpipe, e.g. under Xvfb)
+#: frames went from 11-18 to 93-165 per second and the physics calls, which wait for the
+#: renderer, got 3-5 times faster (benchmarks/gui_frame_rate.py)
 GUI_VISUALIZER_FLAGS: dict[int, int] = {
     pybullet.COV_ENABLE_GUI: 0,
     pybullet.COV_ENABLE_SHADOWS: 0,
