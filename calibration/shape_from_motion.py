@@ -23,6 +23,7 @@ from typing import Literal
 
 import numpy as np
 
+from calibration import streaming as _streaming
 from calibration._validation import as_matrix, as_real, check_fitted
 from calibration.constraints import fit_quadric, refine_orthogonal, refine_radial
 from calibration.exceptions import (
@@ -88,6 +89,9 @@ class ShapeFromMotionCalibrator:
         below which the loads are considered confined to a plane or a small cone (the whole
         sphere gives 1/3, a hemisphere 1/12, a 45° cone 0.006).
     max_iter: iteration limit of the refinement.
+    half_life: :meth:`partial_fit` only: forgetting half-life, in samples (or in seconds when
+        ``sample_period`` is given); ``None`` (default) weighs all samples equally.
+    sample_period: seconds per sample, when ``half_life`` is in seconds.
 
     Fitted attributes
     -----------------
@@ -96,6 +100,7 @@ class ShapeFromMotionCalibrator:
     diagnostics_: singular values, gap, noise estimate, conditioning of the constraint system and
         of the refinement, magnitude residuals, direction coverage, refinement costs.
     alignment_: the :class:`Alignment` applied (or ``None``).
+    stats_: after :meth:`partial_fit`, the :class:`~calibration.streaming.MomentStatistics`.
     """
 
     def __init__(
@@ -110,6 +115,8 @@ class ShapeFromMotionCalibrator:
         min_coverage: float = 0.01,
         max_iter: int = 50,
         force_unit: str = "N",
+        half_life: float | None = None,
+        sample_period: float | None = None,
     ) -> None:
         self.bias = bias
         self.force_dim = force_dim
@@ -120,6 +127,8 @@ class ShapeFromMotionCalibrator:
         self.min_coverage = min_coverage
         self.max_iter = max_iter
         self.force_unit = force_unit
+        self.half_life = half_life
+        self.sample_period = sample_period
 
     # ------------------------------------------------------------------------------------
     def _check_params(self) -> None:
@@ -249,6 +258,8 @@ class ShapeFromMotionCalibrator:
         matrix ``(d, p)`` of the same sensor that only decides the handedness).
         """
         C, z0, diag = self._fit_unit_frame(Z, magnitudes)
+        for name in ("stats_", "stream_counts_", "_pending_known_loads"):
+            self.__dict__.pop(name, None)  # a new fit starts a new stream
         self.diagnostics_ = diag
         self.calibration_ = self._calibration(C, z0, "arbitrary", "unit")
         self.alignment_: Alignment | None = None
@@ -403,6 +414,43 @@ class ShapeFromMotionCalibrator:
             "bias_spread_counts": float(np.max(np.std(np.vstack(biases), axis=0))),
         }
         return self
+
+    # -- streaming (calibration.streaming) -------------------------------------------------
+    def partial_fit(
+        self,
+        Z_chunk: np.ndarray,
+        known_loads: tuple[np.ndarray, np.ndarray] | None = None,
+        prior: np.ndarray | None = None,
+    ) -> ShapeFromMotionCalibrator:
+        """Add readings ``Z_chunk (m, p)`` (a constant load, the newest last) to the stream.
+
+        Memory is constant in the number of samples: the exact moments up to order four
+        (:class:`~calibration.streaming.MomentStatistics`, ``stats_``), exponentially forgotten
+        with ``half_life``. After every call ``calibration_`` and ``diagnostics_`` are current;
+        without forgetting, after all the data the calibration equals ``fit`` of the whole with
+        ``refine="none"`` to round-off (up to its orthogonal frame, which is arbitrary there).
+
+        Frame: ``known_loads`` (as in :meth:`fit`) orient and scale the current solution; later
+        updates keep that frame by orthogonal Procrustes onto the previous calibration (compared
+        on the current data) with the load scale the known loads fixed, so the constant load
+        (a tool's weight) carries the scale through gain drift. Without known loads the frame
+        stays arbitrary but continuous; :meth:`align` orients it at any time.
+
+        Excitation is checked at every update: when the data are too thin (too few effective
+        samples, no singular-value gap, direction coverage below ``min_coverage``, no ellipsoid)
+        the previous calibration is kept and ``diagnostics_["held"]`` is true, with the reason
+        in ``diagnostics_["hold_reason"]``; known loads given then are applied at the next
+        accepted update. Only the linear (noise-corrected) solution is streamed; 3-D or planar
+        forces (``fit_trials`` has no streaming form).
+        """
+        return _streaming.partial_fit(self, Z_chunk, known_loads, prior)
+
+    def merge(self, other: ShapeFromMotionCalibrator | _streaming.MomentStatistics
+              ) -> ShapeFromMotionCalibrator:
+        """Add the streamed statistics of ``other`` (a calibrator after :meth:`partial_fit`, or
+        a :class:`~calibration.streaming.MomentStatistics`) to this stream and re-solve: the
+        result is that of one stream of both data sets."""
+        return _streaming.merge(self, other)
 
     def predict(self, Z: np.ndarray) -> np.ndarray:
         """Loads from raw counts ``Z (n, p)``: ``(n, d)`` forces, or ``(n, 6)`` wrenches after
