@@ -15,6 +15,20 @@ Every hidden parameter is drawn once from ``seed`` and fixed for the life of the
 physical sensor does not change between episodes. The true calibration is exposed for *evaluation
 only* (:attr:`true_shape`, :attr:`true_bias`, :attr:`true_calibration_matrix`).
 
+Drift (``drift``, default off): real strain-gauge sensors drift with temperature, creep and
+overload. With a :class:`SensorDrift` the bias and the per-gauge gains change with the sensor's
+own clock, which :meth:`StrainGaugeSensor.advance` moves on (an environment calls it once per
+step; resets take no time, the sensor is not reset)::
+
+    z0(t) = z0 + v t + b_rw(t)               v (p,): rms |v| = bias_rate full_scale_counts / h
+    g_j(t) = 1 + gain_drift a_j (sin(2π t / gain_period + φ) - sin φ)      a_j ∈ [-1, 1]
+    S(t) = S diag(g(t))
+
+``b_rw`` is a random walk of rms ``bias_walk full_scale_counts`` per √hour. ``v``, ``a``, ``φ``
+and the walk come from the sensor's seed (a stream of their own: the noise stream and the
+readings without drift are unchanged); the true calibration properties then give the values at
+the sensor's current time.
+
 Pure numpy: the environments and the calibration tests use the same class.
 """
 
@@ -24,7 +38,54 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["StrainGaugeSensor"]
+__all__ = ["StrainGaugeSensor", "SensorDrift"]
+
+SECONDS_PER_HOUR = 3600.0
+
+
+@dataclass(frozen=True)
+class SensorDrift:
+    """How a :class:`StrainGaugeSensor` drifts (module docstring for the model).
+
+    Parameters
+    ----------
+    bias_rate: rms over the gauges of the steady bias drift, fraction of ``full_scale_counts``
+        per hour (0.05 = 5 % of full scale per hour).
+    bias_walk: rms of the bias random walk, fraction of ``full_scale_counts`` per √hour.
+    gain_drift: largest relative gain change (0.005 = 0.5 %), temperature-like.
+    gain_period: period of the temperature cycle, s.
+    """
+
+    bias_rate: float = 0.05
+    bias_walk: float = 0.01
+    gain_drift: float = 0.005
+    gain_period: float = 7200.0
+
+    def __post_init__(self) -> None:
+        for name in ("bias_rate", "bias_walk", "gain_drift"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"drift {name}={v!r} must be a finite number >= 0.")
+        if not (np.isfinite(self.gain_period) and self.gain_period > 0):
+            raise ValueError(f"drift gain_period={self.gain_period!r} must be > 0 seconds.")
+
+    @classmethod
+    def coerce(cls, drift: SensorDrift | dict | bool | None) -> SensorDrift | None:
+        """``None``/``False``: no drift; ``True``: the defaults; a dict: its settings."""
+        if drift is None or drift is False:
+            return None
+        if drift is True:
+            return cls()
+        if isinstance(drift, cls):
+            return drift
+        if isinstance(drift, dict):
+            unknown = set(drift) - {"bias_rate", "bias_walk", "gain_drift", "gain_period"}
+            if unknown:
+                raise ValueError(f"unknown drift settings {sorted(unknown)}; use bias_rate, "
+                                 "bias_walk, gain_drift, gain_period.")
+            return cls(**{k: float(v) for k, v in drift.items()})
+        raise ValueError(f"drift={drift!r}: give None, True, a dict of SensorDrift settings or "
+                         "a SensorDrift.")
 
 
 @dataclass
@@ -55,6 +116,9 @@ class StrainGaugeSensor:
     max_condition:
         The shape is redrawn (deterministically) until its condition number is below this, as
         a sensor designer would insist on a well-conditioned gauge layout.
+    drift:
+        ``None`` (default, a sensor that never changes), ``True`` (the :class:`SensorDrift`
+        defaults), a dict of its settings or a :class:`SensorDrift`.
     """
 
     seed: int = 0
@@ -68,6 +132,7 @@ class StrainGaugeSensor:
     adc_limit: float = 32767.0
     quantize: bool = True
     max_condition: float = 8.0
+    drift: SensorDrift | dict | bool | None = None
     _rng: np.random.Generator = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -95,11 +160,50 @@ class StrainGaugeSensor:
         self._quadratic = self.nonlinearity * draw.uniform(-1.0, 1.0, size=p)
         self._quadratic_per_count = self._quadratic / self.full_scale_counts
         self._rng = np.random.default_rng(np.random.SeedSequence([int(self.seed), 0x0015E]))
+        self._drift = SensorDrift.coerce(self.drift)
+        self.time = 0.0  # s on the sensor's own clock (advanced only when it drifts)
+        if self._drift is not None:
+            ddraw = np.random.default_rng(np.random.SeedSequence([int(self.seed), 0xD81F7]))
+            v = ddraw.normal(size=p)
+            fs_per_s = self.full_scale_counts / SECONDS_PER_HOUR
+            self._bias_velocity = self._drift.bias_rate * fs_per_s * v / np.sqrt(np.mean(v * v))
+            self._gain_coef = self._drift.gain_drift * ddraw.uniform(-1.0, 1.0, size=p)
+            self._gain_phase = float(ddraw.uniform(0.0, 2 * np.pi))
+            self._walk_std = self._drift.bias_walk * self.full_scale_counts / np.sqrt(
+                SECONDS_PER_HOUR)
+            self._walk = np.zeros(p)
+            self._drift_rng = ddraw
+            self._shape0, self._bias0 = self._shape.copy(), self._bias.copy()
+            self._gain = np.ones(p)
+
+    # -- drift -----------------------------------------------------------------------------
+    @property
+    def drifting(self) -> bool:
+        """Whether the sensor has a drift model (then :meth:`advance` moves its clock)."""
+        return self._drift is not None
+
+    def advance(self, dt: float) -> None:
+        """Move the sensor's clock on by ``dt`` seconds (nothing happens without drift)."""
+        if self._drift is None or dt <= 0:
+            return
+        self.time += float(dt)
+        self._walk += self._walk_std * np.sqrt(dt) * self._drift_rng.normal(size=self._walk.size)
+        self._bias = self._bias0 + self._bias_velocity * self.time + self._walk
+        w = 2 * np.pi / self._drift.gain_period
+        temp = np.sin(w * self.time + self._gain_phase) - np.sin(self._gain_phase)
+        self._gain = 1.0 + self._gain_coef * temp
+        self._shape = self._shape0 * self._gain
+
+    @property
+    def true_gain(self) -> np.ndarray:
+        """Current per-gauge gain ``g (p,)`` relative to the sensor as made (1 without drift)."""
+        return self._gain.copy() if self._drift is not None else np.ones(int(self.n_gauges))
 
     # -- ground truth, for evaluation only -------------------------------------------------
     @property
     def true_shape(self) -> np.ndarray:
-        """Hidden shape ``S (6, p)``: counts per N (rows 0-2) and per N·m (rows 3-5)."""
+        """Hidden shape ``S (6, p)``: counts per N (rows 0-2) and per N·m (rows 3-5); with drift,
+        at the sensor's current time (as are the bias and the calibration matrix)."""
         return self._shape.copy()
 
     @property

@@ -48,6 +48,13 @@ Observation (``Dict``, float32, every entry clipped to its finite bounds)
 about its origin; unbounded on impacts), ``saturated`` (any gauge at the ADC limit), ``time`` (s),
 and for the contact tasks ``contact_force`` (N, axial, tool weight removed) and ``is_success``.
 Ground truth for evaluation lives on ``env.unwrapped``: ``sensor`` (true calibration), ``robot``.
+
+Sensor drift (``sensor_drift`` kwarg, default off): ``True`` or a dict of
+:class:`sfm_envs.sensors.SensorDrift` settings (e.g. ``{"bias_rate": 0.05}``: 5 % of full scale
+per hour). The sensor's clock advances ``control_dt`` per step and is not reset with the
+episode (a mounted sensor keeps drifting); ``info`` then also holds the truth of the drifted
+sensor at that step, ``sensor_bias (p,)`` counts, ``sensor_gain (p,)`` and ``sensor_time`` (s),
+never the observation.
 """
 
 from __future__ import annotations
@@ -116,6 +123,8 @@ class PumaWristEnv(gym.Env):
         ``None``, ``"human"`` (PyBullet GUI) or ``"rgb_array"`` (TinyRenderer, headless).
     sensor_kwargs:
         Extra ``StrainGaugeSensor`` settings, e.g. ``{"noise_std": 0, "quantize": False}``.
+    sensor_drift:
+        ``None`` (default: no drift), ``True`` or a dict of ``SensorDrift`` settings.
     max_linear_speed, max_angular_speed, max_joint_speed:
         Full-scale action: TCP speed (m/s), TCP angular speed (rad/s), joint speed (rad/s).
     dls_damping:
@@ -144,6 +153,7 @@ class PumaWristEnv(gym.Env):
         max_joint_speed: float = 1.5,
         dls_damping: float = 0.02,
         surface: str = "table",
+        sensor_drift: dict[str, float] | bool | None = None,
     ) -> None:
         super().__init__()
         if task not in TASKS:
@@ -176,7 +186,14 @@ class PumaWristEnv(gym.Env):
         self.payload_offset = np.asarray(
             default_offset if payload_offset is None else payload_offset, dtype=float
         )
-        self.sensor = StrainGaugeSensor(seed=self.sensor_seed, **(sensor_kwargs or {}))
+        sensor_kwargs = dict(sensor_kwargs or {})
+        if sensor_drift is not None:
+            if "drift" in sensor_kwargs:
+                raise ValueError("give the drift either as sensor_drift= or in sensor_kwargs, "
+                                 "not both.")
+            sensor_kwargs["drift"] = sensor_drift
+        self.sensor = StrainGaugeSensor(seed=self.sensor_seed, **sensor_kwargs)
+        self._drifting = self.sensor.drifting
         self.max_linear_speed = float(max_linear_speed)
         self.max_angular_speed = float(max_angular_speed)
         self.max_joint_speed = float(max_joint_speed)
@@ -277,6 +294,8 @@ class PumaWristEnv(gym.Env):
             robot.command_joint_velocities(a * self.max_joint_speed)
         self.sim.step()
         self._steps += 1
+        if self._drifting:
+            self.sensor.advance(self.sim.control_dt)
         obs = self._observe()
         reward, terminated, success = self._evaluate()
         truncated = self.task != "calibrate" and self._steps >= CONTACT_HORIZON and not terminated
@@ -408,6 +427,10 @@ class PumaWristEnv(gym.Env):
             info["is_success"] = bool(success)
         if self.task == "accommodate":
             info["tilt_error"] = float(self._tilt)
+        if self._drifting:  # the drifted truth, for evaluation (never in the observation)
+            info["sensor_bias"] = self.sensor.true_bias
+            info["sensor_gain"] = self.sensor.true_gain
+            info["sensor_time"] = float(self.sensor.time)
         return info
 
 
