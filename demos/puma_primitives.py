@@ -193,6 +193,8 @@ def run(out: Path, quick: bool = False) -> dict[str, Any]:
     ids = {k: record_demonstrations(data, f"sfm/demo-{k}/train-v0", k, n_train, seed=0)
            for k in ("guarded_move", "mating")}
     test_id = record_demonstrations(data, "sfm/demo-mating/test-v0", "mating", n_test, seed=500)
+    guarded_test = record_demonstrations(data, "sfm/demo-guarded_move/test-v0", "guarded_move",
+                                         n_test, seed=500)
 
     step("extracting (raw gauges, reaction delay estimated from the data)")
     guarded = extract(ids["guarded_move"], use_labels=True, data_path=data)
@@ -204,12 +206,16 @@ def run(out: Path, quick: bool = False) -> dict[str, Any]:
           + "\n".join(unsup.summary().splitlines()[-len(unsup.library) - 1:]))
     env = gym.make(PUMA, task="guarded_move")
     tc = true_controller(env)
-    test = load_demonstrations("sfm/demo-mating/test-v0", data_path=data)
-    Sc = np.concatenate([sq.sensors - sq.sensors.mean(0) for sq in test])
+    held_out = load_demonstrations(guarded_test, data_path=data)
+    d = guarded.delay
+    S = [sq.sensors[np.maximum(np.arange(len(sq.sensors)) - d, 0)] for sq in held_out]
+    Sc = np.concatenate([x - x.mean(0) for x in S])
     err = float(np.linalg.norm(Sc @ (guarded.library[0].K_ - tc.K).T)
                 / np.linalg.norm(Sc @ tc.K.T))
     print(f"guarded move K_ against the true controller K = D^-1 K_d T C on the excited "
-          f"directions: {100 * err:.1f} % (delay {guarded.delay} steps, operator 4)")
+          f"directions of {len(held_out)} held-out demonstrations: {100 * err:.1f} % (delay "
+          f"{d} steps, operator 4)")
+    test = load_demonstrations(test_id, data_path=data)
     env.close()
     report["extraction"] = {"delay": guarded.delay, "K_error": err,
                             "ranks": [p.rank_ for p in mating.library]}
