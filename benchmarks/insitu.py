@@ -80,7 +80,7 @@ def rms(e: np.ndarray) -> float:
 
 def simulate(args: argparse.Namespace) -> dict:
     dt = 0.02
-    drift = {"bias_rate": args.bias_rate, "bias_walk": 0.01, "gain_drift": 0.005,
+    drift = {"bias_rate": args.bias_rate, "bias_walk": args.bias_walk, "gain_drift": 0.005,
              "gain_period": 7200.0}
     env = PumaWristEnv(task="calibrate", sensor_seed=args.seed, sensor_drift=drift)
     op = CalibrateOperator(env, seed=args.seed, sweep_time=args.sweep)
@@ -233,7 +233,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--hours", type=float, default=1.0)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--bias-rate", type=float, default=0.05)
+    ap.add_argument("--bias-rate", type=float, default=0.05,
+                    help="steady bias drift, fraction of full scale per hour")
+    ap.add_argument("--bias-walk", type=float, default=0.002,
+                    help="bias random walk, fraction of full scale per sqrt(hour)")
     ap.add_argument("--free", type=float, default=90.0, help="free-space seconds per cycle")
     ap.add_argument("--task", type=float, default=30.0, help="still seconds per cycle")
     ap.add_argument("--sweep", type=float, default=60.0, help="operator tilt sweep time, s")

@@ -23,7 +23,7 @@ from typing import Literal
 
 import numpy as np
 
-from calibration import streaming as _streaming
+from calibration import stream_update as _streaming
 from calibration._validation import as_matrix, as_real, check_fitted
 from calibration.constraints import fit_quadric, refine_orthogonal, refine_radial
 from calibration.exceptions import (
@@ -34,6 +34,7 @@ from calibration.exceptions import (
 )
 from calibration.model import Calibration, default_axes, default_units
 from calibration.orientation import Alignment, procrustes_align
+from calibration.streaming import MomentStatistics
 from calibration.subspace import LoadSubspace
 
 __all__ = ["ShapeFromMotionCalibrator", "cross_matrix"]
@@ -92,6 +93,9 @@ class ShapeFromMotionCalibrator:
     half_life: :meth:`partial_fit` only: forgetting half-life, in samples (or in seconds when
         ``sample_period`` is given); ``None`` (default) weighs all samples equally.
     sample_period: seconds per sample, when ``half_life`` is in seconds.
+    lag_compensation: :meth:`partial_fit` with ``half_life`` only: also accumulate with twice
+        the half-life and take the bias as ``2 z0(h) - z0(2h)``, which removes the lag behind a
+        linear drift (double exponential smoothing) at the price of more noise.
 
     Fitted attributes
     -----------------
@@ -117,6 +121,7 @@ class ShapeFromMotionCalibrator:
         force_unit: str = "N",
         half_life: float | None = None,
         sample_period: float | None = None,
+        lag_compensation: bool = False,
     ) -> None:
         self.bias = bias
         self.force_dim = force_dim
@@ -129,6 +134,7 @@ class ShapeFromMotionCalibrator:
         self.force_unit = force_unit
         self.half_life = half_life
         self.sample_period = sample_period
+        self.lag_compensation = lag_compensation
 
     # ------------------------------------------------------------------------------------
     def _check_params(self) -> None:
@@ -258,7 +264,7 @@ class ShapeFromMotionCalibrator:
         matrix ``(d, p)`` of the same sensor that only decides the handedness).
         """
         C, z0, diag = self._fit_unit_frame(Z, magnitudes)
-        for name in ("stats_", "stream_counts_", "_pending_known_loads"):
+        for name in ("stats_", "stats_slow_", "stream_counts_", "_pending_known_loads"):
             self.__dict__.pop(name, None)  # a new fit starts a new stream
         self.diagnostics_ = diag
         self.calibration_ = self._calibration(C, z0, "arbitrary", "unit")
@@ -445,7 +451,7 @@ class ShapeFromMotionCalibrator:
         """
         return _streaming.partial_fit(self, Z_chunk, known_loads, prior)
 
-    def merge(self, other: ShapeFromMotionCalibrator | _streaming.MomentStatistics
+    def merge(self, other: ShapeFromMotionCalibrator | MomentStatistics
               ) -> ShapeFromMotionCalibrator:
         """Add the streamed statistics of ``other`` (a calibrator after :meth:`partial_fit`, or
         a :class:`~calibration.streaming.MomentStatistics`) to this stream and re-solve: the
