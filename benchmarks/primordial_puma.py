@@ -123,6 +123,25 @@ def errors(p: Any, tc: Any, test: list[Any], controllers: dict[str, Any]) -> dic
             "floor": float(np.sqrt(floor / den_rec))}
 
 
+class _Linear:
+    """``a = K s_(t-d) + b`` from a baseline fit (``K``, ``b``), with ``predict`` on sequences."""
+
+    def __init__(self, K: np.ndarray, b: np.ndarray, delay: int) -> None:
+        self.K_, self.b_, self.delay = K, b, delay
+
+    def predict(self, S: np.ndarray) -> tuple[np.ndarray, None]:
+        return S[np.maximum(np.arange(len(S)) - self.delay, 0)] @ self.K_.T + self.b_, None
+
+
+def ols(seqs: list[Any], delay: int) -> _Linear:
+    """Least squares on the same delayed features (``benchmarks/skill_baselines.fit_ols``)."""
+    from benchmarks.skill_baselines import fit_ols
+
+    fit = fit_ols([sq.sensors[np.maximum(np.arange(len(sq.sensors)) - delay, 0)] for sq in seqs],
+                  [sq.actions for sq in seqs])
+    return _Linear(fit.K, fit.b, delay)
+
+
 def extraction_curve(ids: dict[str, str], data: Path, controllers: dict[str, Any],
                      counts: list[int]) -> dict[str, Any]:
     from primordial import SkillExtractor
@@ -137,7 +156,7 @@ def extraction_curve(ids: dict[str, str], data: Path, controllers: dict[str, Any
             + ", ".join(f"{d}: {v:.4f}" for d, v in table.items()))
         say(f"{'episodes':>8} {'seconds':>8} | {'K err (excited)':>15} {'dim':>3} "
             f"{'K err (proj)':>12} {'pred err':>8} {'vs recorded':>11} {'floor':>6} | "
-            f"unsupervised: {'n prim':>6} {'K err':>6} {'pred':>6}")
+            f"unsupervised: {'n prim':>6} {'K err':>6} {'pred':>6} | OLS: {'K err':>6} {'pred':>6}")
         rows = []
         for n in counts:
             seqs = train[:n]
@@ -151,12 +170,14 @@ def extraction_curve(ids: dict[str, str], data: Path, controllers: dict[str, Any
                 n_prim = len(ext.library_)
             except ValueError as exc:  # too few steps for the unsupervised segmentation
                 eu, n_prim = {"K_weighted": float("nan"), "pred": float("nan")}, f"- ({exc})"[:6]
+            eo = errors(ols(seqs, delay), controllers[task], test, controllers)
             rows.append({"episodes": n, "seconds": seconds, **e,
-                         "unsupervised": {"n_primitives": n_prim, **eu}})
+                         "unsupervised": {"n_primitives": n_prim, **eu}, "ols": eo})
             say(f"{n:>8} {seconds:>8.1f} | {100 * e['K_weighted']:>14.1f}% {e['dim']:>3} "
                 f"{100 * e['K_proj']:>11.1f}% {100 * e['pred']:>7.1f}% "
                 f"{100 * e['pred_recorded']:>10.1f}% {100 * e['floor']:>5.1f}% | "
-                f"{n_prim!s:>19} {100 * eu['K_weighted']:>5.1f}% {100 * eu['pred']:>5.1f}%")
+                f"{n_prim!s:>19} {100 * eu['K_weighted']:>5.1f}% {100 * eu['pred']:>5.1f}% | "
+                f"{100 * eo['K_weighted']:>10.1f}% {100 * eo['pred']:>5.1f}%")
         # the spread at about 60 s: disjoint sets of demonstrations of that length
         k60 = max(1, len(first_n_seconds(train, 60.0)))
         sets = [train[i:i + k60] for i in range(0, len(train) - k60 + 1, k60)]
@@ -276,7 +297,8 @@ def recognition_section(ids: dict[str, str], data: Path, seconds: float, delay: 
         nov({"gauges": sq.sensors}, sq.actions, novelty=False).labels] for sq in test])
     gate = np.concatenate([np.array(["guarded_move", "accommodate"])[
         lib.gate({"gauges": sq.sensors})] for sq in test])
-    out = {"agreement": float(np.mean(t == p)),
+    em = em_agreement(seqs, test, delay, t, differ)
+    out = {"agreement": float(np.mean(t == p)), "em": em,
            "agreement_distinguishable": float(np.mean((t == p)[differ])),
            "distinguishable_fraction": float(np.mean(differ)),
            "agreement_no_novelty": float(np.mean(t == p_nonov)),
@@ -291,7 +313,31 @@ def recognition_section(ids: dict[str, str], data: Path, seconds: float, delay: 
         f"{100 * out['agreement_no_novelty']:.1f} % / "
         f"{100 * out['agreement_no_novelty_distinguishable']:.1f} %; the gate (observations "
         f"only) {100 * out['gate_agreement']:.1f} %")
+    if em:
+        say(f"  EM switching regression (dynamax, told 2 states, best label assignment): "
+            f"{100 * em['agreement']:.1f} % of all steps, {100 * em['distinguishable']:.1f} % "
+            f"where the controllers differ ({em['seconds']:.0f} s to fit)")
     return out
+
+
+def em_agreement(train: list[Any], test: list[Any], delay: int, truth: np.ndarray,
+                 differ: np.ndarray) -> dict[str, float] | None:
+    """The EM baseline (``benchmarks/skill_baselines.fit_em``) on the same delayed features."""
+    try:
+        from benchmarks.skill_baselines import fit_em
+    except ImportError as exc:  # dynamax is the bench extra
+        say(f"  (EM baseline unavailable: {exc})")
+        return None
+
+    def feats(sq: Any) -> np.ndarray:
+        return sq.sensors[np.maximum(np.arange(len(sq.sensors)) - delay, 0)]
+
+    fit = fit_em([feats(sq) for sq in train], [sq.actions for sq in train], n_states=2)
+    z = np.concatenate([fit.states(feats(sq), sq.actions) for sq in test])
+    names = np.array(["guarded_move", "accommodate"])
+    best = max((names[z], names[1 - z]), key=lambda p: np.mean(p == truth))
+    return {"agreement": float(np.mean(best == truth)),
+            "distinguishable": float(np.mean((best == truth)[differ])), "seconds": fit.seconds}
 
 
 # -- transformations ---------------------------------------------------------------------------

@@ -6,7 +6,7 @@
                [--lags auto|D|D1,D2,...] [--use-labels] [--overwrite] [--data-path DIR]
     sfm-skills recognize DATASET_ID skills.json [--data-path DIR]
     sfm-skills replay ENV_ID skills.json [--episodes N] [--seed S] [--render human|rgb_array]
-               [--env-kwargs JSON]
+               [--video out.gif] [--env-kwargs JSON]
 
 ``extract`` fits primitives ``a = K s + b`` on the datasets' observations ``--obs-keys`` (raw
 gauges by default) and actions: unsupervised (``primordial.SkillExtractor``: the number of
@@ -74,6 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--episodes", type=int, default=10)
     rep.add_argument("--seed", type=int, default=1000, help="seed of the first random start")
     rep.add_argument("--render", choices=("human", "rgb_array"), default=None)
+    rep.add_argument("--video", type=Path, default=None,
+                     help="write the frames: out.gif, out.mp4 or a directory for PNGs")
     rep.add_argument("--env-kwargs", default=None,
                      help='JSON env settings over the recorded ones, e.g. \'{"surface": "wall"}\'')
     return parser
@@ -123,8 +125,10 @@ def _replay(args: argparse.Namespace) -> int:
     import sfm_envs  # noqa: F401 - registers the environments
 
     summary, used = replay(args.env_id, args.library, episodes=args.episodes, seed=args.seed,
-                           env_kwargs=kwargs, render_mode=args.render)
+                           env_kwargs=kwargs, render_mode=args.render, video=args.video)
     print(summary.describe())
+    if args.video is not None:
+        print(f"wrote {args.video}")
     print("steps acted by each primitive: "
           + ", ".join(f"{k} {100 * v:.0f} %" for k, v in used.items()))
     for e in summary.episodes:

@@ -341,11 +341,14 @@ def replay(
     seed: int = 1000,
     env_kwargs: dict[str, Any] | None = None,
     render_mode: str | None = None,
+    video: str | os.PathLike | None = None,
 ) -> tuple[ReplaySummary, dict[str, float]]:
     """Run a library's gate policy (``PrimitiveLibrary.policy``) on ``episodes`` random starts
     (seeds ``seed, seed + 1, ...``) of ``env_id``. Environment settings default to those the
     library's datasets were recorded with (``metadata["env_kwargs"]``, e.g. the task), updated
-    by ``env_kwargs``. Returns the summary and the share of steps each primitive acted."""
+    by ``env_kwargs``. ``video`` (``.gif``, ``.mp4`` or a directory of PNGs) records the
+    episodes' frames (``render_mode="rgb_array"``, every second step). Returns the summary and
+    the share of steps each primitive acted."""
     from primordial import ObservationSpaceError
 
     if int(episodes) < 1:
@@ -356,6 +359,15 @@ def replay(
     kwargs = dict(lib.metadata.get("env_kwargs") or {}) \
         if lib.metadata.get("env_id") == env_id else {}
     kwargs.update(env_kwargs or {})
+    writer = None
+    if video is not None:
+        if render_mode == "human":
+            raise SkillsError("a video needs render_mode='rgb_array' (--render rgb_array), not "
+                              "'human'.")
+        from sfm_envs.recording.video import VideoWriter
+
+        render_mode = "rgb_array"
+        writer = VideoWriter(video, fps=25.0, stride=2)
     try:
         env = gym.make(env_id, render_mode=render_mode, **kwargs)
     except gym.error.Error as exc:
@@ -370,13 +382,20 @@ def replay(
 
         def on_step(e: gym.Env) -> None:
             used[policy.last_primitive] += 1
-            if render_mode == "rgb_array":
+            if writer is not None:
+                if writer.wants():
+                    writer.add(e.render())
+                else:
+                    writer.add(None)
+            elif render_mode == "rgb_array":
                 e.render()
 
         out = run_policy(env, policy, range(int(seed), int(seed) + int(episodes)),
                          name="primitives", env_id=env_id, env_kwargs=kwargs, on_step=on_step)
     finally:
         env.close()
+        if writer is not None:
+            writer.close()
     return out, {n: float(u / max(used.sum(), 1)) for n, u in zip(names, used, strict=True)}
 
 

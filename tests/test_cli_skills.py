@@ -151,3 +151,18 @@ def test_bad_lags_is_an_argparse_error(capsys):
         main(["extract", GUARDED, "-o", "x.json", "--lags", "four"])
     assert exc.value.code == 2
     assert "use 'auto', a delay in steps" in capsys.readouterr().err
+
+
+def test_replay_writes_a_video(libraries, tmp_path, capsys):
+    from PIL import Image
+
+    gif = tmp_path / "replay.gif"
+    code, out, err = run(capsys, "replay", PUMA, libraries["guarded"], "--episodes", 1,
+                         "--video", gif)
+    assert code == 0, err
+    assert f"wrote {gif}" in out
+    with Image.open(gif) as img:
+        assert img.n_frames > 20 and img.size == (320, 240)
+    code, _, err = run(capsys, "replay", PUMA, libraries["guarded"], "--render", "human",
+                       "--video", tmp_path / "x.gif")
+    assert code == 2 and "rgb_array" in err
