@@ -118,7 +118,11 @@ def errors(p: Any, tc: Any, test: list[Any], controllers: dict[str, Any]) -> dic
         num_rec += np.sum((a_hat - sq.actions) ** 2)
         den_rec += np.sum(sq.actions ** 2)
         floor += np.sum((a_true - sq.actions) ** 2)
-    return {"K_weighted": float(weighted), "K_proj": float(proj), "dim": dim,
+    # unweighted error on the k most excited directions, k = 1..dim
+    top = [float(np.linalg.norm(dK @ Vt[:k].T) / np.linalg.norm(tc.K @ Vt[:k].T))
+           for k in range(1, dim + 1)]
+    return {"K_weighted": float(weighted), "K_proj": float(proj), "dim": dim, "K_top": top,
+            "excitation": (sv[:dim] / np.sqrt(len(Sc))).tolist(),
             "pred": float(np.sqrt(num / den)), "pred_recorded": float(np.sqrt(num_rec / den_rec)),
             "floor": float(np.sqrt(floor / den_rec))}
 
@@ -183,6 +187,12 @@ def extraction_curve(ids: dict[str, str], data: Path, controllers: dict[str, Any
         sets = [train[i:i + k60] for i in range(0, len(train) - k60 + 1, k60)]
         spread = [errors(library_from_labels(q, [delay])[0], controllers[task], test,
                          controllers) for q in sets]
+        e60 = errors(library_from_labels(train[:k60], [delay])[0], controllers[task], test,
+                     controllers)
+        say("at about 60 s, per excited direction (rms reading along it, counts; unweighted "
+            "K err on the k most excited): " + ", ".join(
+                f"{x:.0f}: {100 * y:.1f} %" for x, y in zip(e60["excitation"], e60["K_top"],
+                                                           strict=True)))
         say(f"disjoint sets of {k60} demonstrations (about 60 s): K err (excited) "
             + ", ".join(f"{100 * e['K_weighted']:.1f}" for e in spread) + " %; pred err "
             + ", ".join(f"{100 * e['pred']:.1f}" for e in spread) + " %")
