@@ -88,11 +88,19 @@ def simulate(args: argparse.Namespace) -> dict:
     n_steps = int(round(args.hours * 3600 / dt))
     chunk = int(round(CHUNK_S / dt))
     cycle = args.free + args.task
-    names = ["stream"] + [f"stream h={h:g}s" for h in args.half_lives]
     streams = {"stream": ShapeFromMotionCalibrator(refine="none")}
     for h in args.half_lives:
         streams[f"stream h={h:g}s"] = ShapeFromMotionCalibrator(
             refine="none", half_life=h, sample_period=dt)
+    for h in args.compensated:
+        streams[f"comp h={h:g}s"] = ShapeFromMotionCalibrator(
+            refine="none", half_life=h, sample_period=dt, lag_compensation=True)
+    for h in args.bias_half_lives:
+        for comp in (False, True):
+            streams[f"{'bias+comp' if comp else 'bias'} h={h:g}s"] = ShapeFromMotionCalibrator(
+                refine="none", half_life=args.shape_half_life, bias_half_life=h,
+                sample_period=dt, lag_compensation=comp)
+    names = list(streams)
     Z_all = np.empty((n_steps, env.sensor.n_gauges))
     F_all = np.empty((n_steps, 3))
     bias_all = np.empty((n_steps, env.sensor.n_gauges))
@@ -167,8 +175,9 @@ def tradeoff(res: dict, args: argparse.Namespace) -> list[dict]:
         lag = float(-(E @ v).mean() / vv) if vv > 0 else float("nan")
         resid = E + lag * v
         ratio = np.array([r[k] / r["floor"] for r in after])
-        out.append({"estimate": k, "half_life_s": est.half_life,
-                    "effective_samples": float(est.stats_.effective_samples),
+        fast = getattr(est, "stats_bias_", None) or est.stats_
+        out.append({"estimate": k, "half_life_s": est.bias_half_life or est.half_life,
+                    "effective_samples": float(fast.effective_samples),
                     "lag_s": lag, "bias_noise_counts": rms(resid),
                     "force_rms": rms(np.array([r[k] for r in after])),
                     "median_ratio": float(np.median(ratio)), "max_ratio": float(ratio.max()),
@@ -214,8 +223,11 @@ def plot(res: dict, args: argparse.Namespace, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(9, 4.8))
     ax.semilogy(t, [r["one-off"] for r in rows], label="one-off calibration at the start")
     ax.semilogy(t, [r["stream"] for r in rows], label="streaming, no forgetting")
-    tracked = f"stream h={args.track:g}s"
-    ax.semilogy(t, [r[tracked] for r in rows], label=f"streaming, half-life {args.track:g} s")
+    tracked = args.track
+    plain = f"stream h={args.plain:g}s"
+    ax.semilogy(t, [r[plain] for r in rows],
+                label=f"streaming, half-life {args.plain:g} s")
+    ax.semilogy(t, [r[tracked] for r in rows], label=f"streaming, {tracked}")
     floor = np.array([r["floor"] for r in rows])
     ax.semilogy(t, floor, "k", lw=0.8, label="noise floor (true calibration)")
     ax.semilogy(t, 2 * floor, "k:", lw=0.8, label="2x noise floor")
@@ -244,8 +256,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--settle", type=float, default=240.0,
                     help="seconds after the warm-up before the targets are scored")
     ap.add_argument("--half-lives", type=float, nargs="+", default=[15, 30, 60, 120, 300])
-    ap.add_argument("--track", type=float, default=None,
-                    help="the half-life plotted and scored (default: best median ratio)")
+    ap.add_argument("--compensated", type=float, nargs="*", default=[5, 10, 20, 40],
+                    help="half-lives (s) of lag-compensated streams")
+    ap.add_argument("--shape-half-life", type=float, default=600.0,
+                    help="half-life (s) of the shape for the streams with a bias half-life")
+    ap.add_argument("--bias-half-lives", type=float, nargs="*", default=[5, 10, 20],
+                    help="bias half-lives (s): the bias on a stream of its own")
+    ap.add_argument("--track", default=None,
+                    help="the estimate plotted and scored, e.g. 'comp h=10s' (default: the "
+                         "best median ratio)")
     ap.add_argument("--out", default="out/insitu")
     ap.add_argument("--verbose", action="store_true")
     args = ap.parse_args(argv)
@@ -262,19 +281,22 @@ def main(argv: list[str] | None = None) -> int:
     if args.track is None:
         best = min((r for r in trade if r["half_life_s"] is not None),
                    key=lambda r: r["median_ratio"])
-        args.track = best["half_life_s"]
-    tracked = f"stream h={args.track:g}s"
+        args.track = best["estimate"]
+    plain = min((r for r in trade if r["estimate"].startswith("stream h=")),
+                key=lambda r: r["median_ratio"])
+    args.plain = plain["half_life_s"]
+    tracked = args.track
     rows = res["rows"]
     print("\nforce error (rms per axis, N) over time, each 5 s chunk predicted before streaming;"
           " mean over 10-minute windows")
-    cols = ["floor", "one-off", "stream", tracked]
-    print(f"{'t (min)':>9} | " + " | ".join(f"{c:>16}" for c in cols))
+    cols = ["floor", "one-off", "stream", f"stream h={args.plain:g}s", tracked]
+    print(f"{'t (min)':>9} | " + " | ".join(f"{c:>14}" for c in cols))
     edges = np.arange(0, args.hours * 3600 + 1, 600)
     for a, b in zip(edges[:-1], edges[1:], strict=False):
         sel = [r for r in rows if a < r["t"] <= b]
         if sel:
             print(f"{a / 60:4.0f}-{b / 60:<4.0f} | " + " | ".join(
-                f"{rms(np.array([r[c] for r in sel])):16.4f}" for c in cols))
+                f"{rms(np.array([r[c] for r in sel])):14.4f}" for c in cols))
     print(f"\nhalf-life trade-off (after {args.warmup + args.settle:g} s; lag of the bias "
           "estimate behind the truth, measured against the drift velocity)")
     print(f"{'estimate':>16} | {'eff. samples':>12} | {'lag (s)':>8} | {'bias noise':>10} | "

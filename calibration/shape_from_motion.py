@@ -93,6 +93,9 @@ class ShapeFromMotionCalibrator:
     half_life: :meth:`partial_fit` only: forgetting half-life, in samples (or in seconds when
         ``sample_period`` is given); ``None`` (default) weighs all samples equally.
     sample_period: seconds per sample, when ``half_life`` is in seconds.
+    bias_half_life: :meth:`partial_fit` only: a shorter half-life for the bias, which drifts
+        faster than the shape: the bias is refitted on its own stream with the current matrix
+        (a sphere of known radius needs far fewer directions than the whole ellipsoid).
     lag_compensation: :meth:`partial_fit` with ``half_life`` only: also accumulate with twice
         the half-life and take the bias as ``2 z0(h) - z0(2h)``, which removes the lag behind a
         linear drift (double exponential smoothing) at the price of more noise.
@@ -121,6 +124,7 @@ class ShapeFromMotionCalibrator:
         force_unit: str = "N",
         half_life: float | None = None,
         sample_period: float | None = None,
+        bias_half_life: float | None = None,
         lag_compensation: bool = False,
     ) -> None:
         self.bias = bias
@@ -134,6 +138,7 @@ class ShapeFromMotionCalibrator:
         self.force_unit = force_unit
         self.half_life = half_life
         self.sample_period = sample_period
+        self.bias_half_life = bias_half_life
         self.lag_compensation = lag_compensation
 
     # ------------------------------------------------------------------------------------
@@ -264,7 +269,8 @@ class ShapeFromMotionCalibrator:
         matrix ``(d, p)`` of the same sensor that only decides the handedness).
         """
         C, z0, diag = self._fit_unit_frame(Z, magnitudes)
-        for name in ("stats_", "stats_slow_", "stream_counts_", "_pending_known_loads"):
+        for name in ("stats_", "stats_slow_", "stats_bias_", "stats_bias_slow_",
+                     "stream_counts_", "_pending_known_loads", "_stream_bias"):
             self.__dict__.pop(name, None)  # a new fit starts a new stream
         self.diagnostics_ = diag
         self.calibration_ = self._calibration(C, z0, "arbitrary", "unit")

@@ -11,13 +11,19 @@ tool's weight, carries the scale through gain drift).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from calibration._validation import as_matrix
 from calibration.exceptions import CalibrationError, InsufficientExcitationError
-from calibration.streaming import MomentStatistics, linear_solution
+from calibration.streaming import MomentStatistics, bias_solution, linear_solution
 
-__all__ = ["half_life_samples", "partial_fit", "merge", "refresh"]
+__all__ = ["half_life_samples", "partial_fit", "merge", "refresh", "MIN_BIAS_EXCITATION"]
+
+#: With ``bias_half_life``, the bias is held when ``λ_min E[v vᵀ]`` of the recent unit directions
+#: is below this (whole sphere 1/3; a still robot 0).
+MIN_BIAS_EXCITATION = 0.005
 
 
 def half_life_samples(est: object) -> float | None:
@@ -46,7 +52,16 @@ def partial_fit(est, Z_chunk: np.ndarray, known_loads: tuple | None = None,
         )
     stats.update(Z)
     est.stats_ = stats
-    if getattr(est, "lag_compensation", False):
+    hb = bias_half_life_samples(est)
+    if hb is not None:
+        for name, h in (("stats_bias_", hb), ("stats_bias_slow_", 2.0 * hb)):
+            if name == "stats_bias_slow_" and not est.lag_compensation:
+                break
+            st = getattr(est, name, None)
+            if st is None:
+                st = MomentStatistics(Z.shape[1], half_life=h, origin=stats.origin)
+            setattr(est, name, st.update(Z))
+    elif getattr(est, "lag_compensation", False):
         if stats.half_life is None:
             raise CalibrationError("lag_compensation needs a half_life (it extrapolates the "
                                    "drift from two forgetting rates).")
@@ -68,11 +83,14 @@ def merge(est, other):
         )
     mine = getattr(est, "stats_", None)
     est.stats_ = other_stats.copy() if mine is None else mine.merge(other_stats)
-    slow, other_slow = getattr(est, "stats_slow_", None), getattr(other, "stats_slow_", None)
-    if slow is not None or other_slow is not None:
-        if slow is None or other_slow is None:
-            raise CalibrationError("merge two lag-compensated streams, or two without.")
-        slow.merge(other_slow)
+    for name in ("stats_slow_", "stats_bias_", "stats_bias_slow_"):
+        slow, other_slow = getattr(est, name, None), getattr(other, name, None)
+        if slow is not None or other_slow is not None:
+            if slow is None or other_slow is None:
+                raise CalibrationError(
+                    "merge two streams with the same settings (half_life, bias_half_life, "
+                    f"lag_compensation): only one has {name}.")
+            slow.merge(other_slow)
     return refresh(est)
 
 
@@ -84,7 +102,53 @@ def _rotation_deg(A: np.ndarray, B: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
+def bias_half_life_samples(est: object) -> float | None:
+    """The estimator's bias half-life in samples (``None``: the bias comes with the shape)."""
+    h = getattr(est, "bias_half_life", None)
+    if h is None:
+        return None
+    if not (np.isfinite(h) and h > 0):
+        raise CalibrationError(f"bias_half_life={h!r} must be a positive number (or None).")
+    period = getattr(est, "sample_period", None)
+    return float(h) if period is None else float(h) / float(period)
+
+
 def refresh(est, known_loads: tuple | None = None, prior: np.ndarray | None = None):
+    """Solve from the statistics: the shape (accepted or held), then the bias when it has a
+    stream of its own (``bias_half_life``)."""
+    _refresh_shape(est, known_loads, prior)
+    if getattr(est, "stats_bias_", None) is not None and hasattr(est, "calibration_"):
+        _refresh_bias(est)
+    return est
+
+
+def _refresh_bias(est) -> None:
+    """The bias from the fast stream with the current calibration matrix (or held)."""
+    cal = est.calibration_
+    alignment = getattr(est, "alignment_", None)
+    radius = alignment.scale if (cal.frame == "sensor" and alignment is not None) else 1.0
+    noise = float(getattr(est, "_noise_std", 0.0))
+    diag = est.diagnostics_
+    try:
+        z0, info = bias_solution(est.stats_bias_, cal.matrix_, cal.bias_, radius=radius,
+                                 noise_std=noise, min_excitation=MIN_BIAS_EXCITATION)
+        slow = getattr(est, "stats_bias_slow_", None)
+        if slow is not None:  # lag compensation, as for the shape stream
+            z0_slow, _ = bias_solution(slow, cal.matrix_, cal.bias_, radius=radius,
+                                       noise_std=noise, min_excitation=MIN_BIAS_EXCITATION)
+            z0 = 2.0 * z0 - z0_slow
+        diag.update(info)
+        diag.update({"bias_held": False, "bias_hold_reason": None})
+    except CalibrationError as exc:
+        diag.update({"bias_held": True, "bias_hold_reason": f"{type(exc).__name__}: {exc}"})
+        z0 = getattr(est, "_stream_bias", None)
+        if z0 is None:
+            return
+    est._stream_bias = z0
+    est.calibration_ = dataclasses.replace(cal, bias_=z0)
+
+
+def _refresh_shape(est, known_loads: tuple | None = None, prior: np.ndarray | None = None):
     """Solve from ``est.stats_``; accept the solution or hold the last good calibration."""
     stats: MomentStatistics = est.stats_
     d, p = est.force_dim, stats.n_gauges
@@ -133,6 +197,7 @@ def refresh(est, known_loads: tuple | None = None, prior: np.ndarray | None = No
         return est
     counts["accepted"] += 1
     est._accepted_at = int(stats.samples_seen)
+    est._noise_std = diag["noise_std_counts"]
     diag.update({"held": False, "hold_reason": None, "updates_accepted": counts["accepted"],
                  "updates_held": counts["held"], "calibration_from_samples": est._accepted_at})
     extra = {"streaming": True, "samples_seen": int(stats.samples_seen),

@@ -382,3 +382,70 @@ def linear_solution(
     }
     return C, z0, ell, diag
 
+
+
+def bias_solution(
+    stats: MomentStatistics,
+    C: np.ndarray,
+    z0_ref: np.ndarray,
+    *,
+    radius: float = 1.0,
+    noise_std: float = 0.0,
+    min_excitation: float = 0.005,
+    max_iter: int = 20,
+) -> tuple[np.ndarray, dict]:
+    """The bias ``z0 (p,)`` of readings with a known calibration matrix ``C (d, p)``.
+
+    With the shape known, the readings of a constant load ``radius`` lie on a sphere about
+    ``C z0``: ``u = C (z - z0_ref)`` gives ``‖u - c‖ = radius`` with ``c = C (z0 - z0_ref)``. ``c``
+    minimises ``E[(‖u - c‖² - r²)²]`` (``r² = radius² + noise_std² tr(C Cᵀ)``, the noise's
+    share), a quartic in ``c`` whose coefficients are moments of ``u`` up to order four (from
+    the statistics); Newton's method from ``c = 0``. Far fewer directions determine the centre
+    of a sphere of known radius than a whole ellipsoid, so a short forgetting window suffices.
+    The bias outside the load subspace is the weighted mean there. Raises
+    :class:`InsufficientExcitationError` when ``λ_min E[v vᵀ]`` (``v`` the unit directions from
+    the centre) is below ``min_excitation``: a still robot or too narrow a cone.
+    """
+    C = np.asarray(C, dtype=float)
+    d, p = C.shape
+    z0_ref = np.asarray(z0_ref, dtype=float)
+    if stats.effective_samples < d + 2:
+        raise InsufficientExcitationError(
+            f"{stats.effective_samples:.1f} effective samples cannot place a {d}-D sphere.")
+    M = stats.moment_matrix(C, C @ (stats.origin - z0_ref))  # moments of u
+    r2 = radius**2 + noise_std**2 * float(np.trace(C @ C.T))
+    jq, kq = _pairs(d)
+    h_quad = np.where(jq == kq, 1.0, 0.0)
+    c = np.zeros(d)
+    scale2 = radius**2
+    for _ in range(max_iter):
+        h = np.zeros(M.shape[0])  # e = ‖u - c‖² - r² = hᵀ m(u)
+        h[0] = c @ c - r2
+        h[1:d + 1] = -2.0 * c
+        h[d + 1:] = h_quad
+        Mh = M @ h
+        e_mean, e_u = Mh[0], Mh[1:d + 1]
+        grad = -4.0 * (e_u - c * e_mean)
+        eu = M[0, 1:d + 1]
+        euu = M[1:d + 1, 1:d + 1]
+        second = euu - np.outer(eu, c) - np.outer(c, eu) + np.outer(c, c)  # E[(u-c)(u-c)ᵀ]
+        H = 8.0 * second + 4.0 * e_mean * np.eye(d)
+        step = np.linalg.solve(H, grad)
+        c = c - step
+        if float(step @ step) <= 1e-24 * scale2:
+            break
+    eu = M[0, 1:d + 1]
+    euu = M[1:d + 1, 1:d + 1]
+    second = (euu - np.outer(eu, c) - np.outer(c, eu) + np.outer(c, c)) / max(r2, 1e-300)
+    excitation = float(np.linalg.eigvalsh(0.5 * (second + second.T))[0])
+    info = {"bias_excitation": excitation, "bias_effective_samples": stats.effective_samples}
+    if not np.all(np.isfinite(c)) or excitation < min_excitation:
+        raise InsufficientExcitationError(
+            f"bias excitation λ_min E[v vᵀ] = {excitation:.4f} < {min_excitation} (whole "
+            "sphere 0.333): the recent directions are too few to place the centre (a still "
+            "robot or a narrow cone)."
+        )
+    Cp = np.linalg.pinv(C)
+    perp = np.eye(p) - Cp @ C
+    z0 = z0_ref + Cp @ c + perp @ (stats.mean() - z0_ref)
+    return z0, info
