@@ -34,7 +34,7 @@ import numpy as np
 
 import sfm_envs  # noqa: F401
 from sfm_envs.operators import make_operator
-from sfm_toolkit.wander_skills import ENV_ID, evaluate, steps_for_minutes
+from sfm_toolkit.wander_skills import ENV_ID, evaluate, make_training_env, steps_for_minutes
 
 EVAL_KEYS = ("coverage", "collisions_per_minute", "stalled_fraction", "stuck_fraction",
              "escape_median", "jams_per_episode", "unescaped")
@@ -43,17 +43,6 @@ EVAL_KEYS = ("coverage", "collisions_per_minute", "stalled_fraction", "stuck_fra
 def _point(summary: dict[str, float]) -> dict[str, float]:
     return {k: (None if isinstance(summary[k], float) and not np.isfinite(summary[k])
                 else summary[k]) for k in EVAL_KEYS}
-
-
-def make_training_env(n_envs: int, train_steps: int, seed: int, subprocess: bool = True):
-    """``n_envs`` Wander-v0 workers (``SubprocVecEnv`` when ``subprocess``) with episodes of
-    ``train_steps`` steps and a new arena per reset."""
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
-
-    return make_vec_env(ENV_ID, n_envs=n_envs, seed=seed,
-                        vec_env_cls=SubprocVecEnv if subprocess else DummyVecEnv,
-                        env_kwargs={"max_episode_steps": train_steps})
 
 
 def main() -> None:

@@ -21,10 +21,34 @@ import numpy as np
 import sfm_envs  # noqa: F401
 from sfm_envs.envs.wander.metrics import EpisodeMetrics, EpisodeRecorder, summarize
 
-__all__ = ["ENV_ID", "run_arena", "evaluate", "steps_for_minutes"]
+__all__ = ["ENV_ID", "run_arena", "evaluate", "steps_for_minutes", "make_training_env",
+           "WANDER_OBS_KEYS", "WANDER_LAGS", "DEMO_SEEDS", "DEMO_STEPS",
+           "DelayedFeatures", "FeaturePolicy", "demonstration_features"]
 
 ENV_ID = "sfm_envs/Wander-v0"
+
+#: The extraction recipe that works for Wander-v0 (docs/wander_skill.md: the evidence).
+WANDER_OBS_KEYS = ("ranges", "bump", "stalled")
+WANDER_LAGS = (0, 10, 20)
+#: The demonstration: 30-s teacher runs (``sfm-record --seed S --episodes 1
+#: --max-episode-steps 600 --stochastic``) with at least one escape, 10 of them = 5 min.
+DEMO_SEEDS = (1027, 1037, 1002, 1004, 1005, 1006, 1010, 1020, 1032, 1034)
+DEMO_STEPS = 600
 ControllerFactory = Callable[[gym.Env], Any]
+
+
+def make_training_env(n_envs: int, episode_steps: int, seed: int, subprocess: bool = True
+                      ) -> Any:
+    """``n_envs`` Wander-v0 workers for SB3 (``make_vec_env``; ``SubprocVecEnv`` when
+    ``subprocess``, else ``DummyVecEnv``), episodes of ``episode_steps`` steps, a new seeded
+    arena at every reset."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    # "module:id" makes each worker import sfm_envs (registration) whatever its start method
+    return make_vec_env(f"sfm_envs:{ENV_ID}", n_envs=n_envs, seed=seed,
+                        vec_env_cls=SubprocVecEnv if subprocess else DummyVecEnv,
+                        env_kwargs={"max_episode_steps": episode_steps})
 
 
 def steps_for_minutes(minutes: float, dt: float = 0.05) -> int:
@@ -79,3 +103,67 @@ def evaluate(make: ControllerFactory, arenas: Sequence[int], steps: int, *,
         episodes.append(m)
         wall += extra["wall_s"]
     return summarize(episodes), episodes, wall
+
+
+class DelayedFeatures:
+    """``φ_t = [s_(t-l) for l in lags]`` ``(d_f,)`` from dict observations, online.
+
+    ``s_t (d_s,)`` is the observation flattened key by key in ``obs_keys`` order; before an
+    episode has ``max(lags)`` steps of past the missing ones are its first observation (the rule
+    of :func:`primordial.data.delay_embed` and of ``PrimitiveLibrary.policy``).
+    """
+
+    def __init__(self, obs_keys: Sequence[str], lags: Sequence[int]) -> None:
+        self.obs_keys = tuple(obs_keys)
+        self.lags = tuple(int(v) for v in lags)
+        self._hist: list[np.ndarray] = []
+
+    def flatten(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """``s_t (d_s,)``."""
+        return np.concatenate([np.asarray(obs[k], dtype=np.float64).reshape(-1)
+                               for k in self.obs_keys])
+
+    def __call__(self, obs: dict[str, np.ndarray], episode_start: bool) -> np.ndarray:
+        s = self.flatten(obs)
+        depth = max(self.lags) + 1
+        if episode_start or not self._hist:
+            self._hist = [s] * depth
+        else:
+            self._hist = [s] + self._hist[:depth - 1]
+        return np.concatenate([self._hist[lag] for lag in self.lags])
+
+    def sequence(self, S: np.ndarray) -> np.ndarray:
+        """``Φ (T, d_f)`` of a recorded sequence ``S (T, d_s)`` (same rule, offline)."""
+        from primordial.data import delay_embed
+
+        return delay_embed(np.asarray(S, dtype=np.float64), self.lags)
+
+
+class FeaturePolicy:
+    """SB3-style controller: a model acting on :class:`DelayedFeatures` of the observations
+    (e.g. a behaviour-cloned network with ``predict(Φ (1, d_f)) -> (A (1, d_a), None)``),
+    clipped to ``[-1, 1]`` (Wander-v0's action box)."""
+
+    def __init__(self, model: Any, features: DelayedFeatures) -> None:
+        self.model = model
+        self.features = features
+
+    def predict(self, obs: dict[str, np.ndarray], state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, None]:
+        start = bool(np.any(episode_start)) if episode_start is not None else False
+        phi = self.features(obs, start)
+        a, _ = self.model.predict(phi[None, :], deterministic=deterministic)
+        return np.clip(np.asarray(a, dtype=np.float64).reshape(-1), -1.0, 1.0), None
+
+
+def demonstration_features(sequences: Sequence[Any], obs_keys: Sequence[str],
+                           lags: Sequence[int]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """``[Φ_i (T_i, d_f)]`` and ``[A_i (T_i, d_a)]`` of recorded ``SkillSequence`` episodes
+    (``sfm_toolkit.skills.load_demonstrations``), keys in ``obs_keys`` order."""
+    feats = DelayedFeatures(obs_keys, lags)
+    F, A = [], []
+    for sq in sequences:
+        S = np.concatenate([sq.sensors[:, sq.sensor_slices[k]] for k in obs_keys], axis=1)
+        F.append(feats.sequence(S))
+        A.append(np.asarray(sq.actions, dtype=np.float64))
+    return F, A
