@@ -256,9 +256,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--settle", type=float, default=240.0,
                     help="seconds after the warm-up before the targets are scored")
     ap.add_argument("--half-lives", type=float, nargs="+", default=[10, 30, 120, 300])
-    ap.add_argument("--compensated", type=float, nargs="*", default=[10, 20, 40],
+    ap.add_argument("--compensated", type=float, nargs="*", default=[20, 40],
                     help="half-lives (s) of lag-compensated streams")
-    ap.add_argument("--shape-half-life", type=float, default=60.0,
+    ap.add_argument("--shape-half-life", type=float, default=900.0,
                     help="half-life (s) of the shape for the streams with a bias half-life")
     ap.add_argument("--bias-half-lives", type=float, nargs="*", default=[5, 10],
                     help="bias half-lives (s): the bias on a stream of its own")

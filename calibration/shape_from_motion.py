@@ -95,7 +95,9 @@ class ShapeFromMotionCalibrator:
     sample_period: seconds per sample, when ``half_life`` is in seconds.
     bias_half_life: :meth:`partial_fit` only: a shorter half-life for the bias, which drifts
         faster than the shape: the bias is refitted on its own stream with the current matrix
-        (a sphere of known radius needs far fewer directions than the whole ellipsoid).
+        (a sphere of known radius needs far fewer directions than the whole ellipsoid), and the
+        shape's statistics accumulate the readings less the tracked drift (so a long
+        ``half_life`` is not smeared by it; they are then no longer those of the raw data).
     lag_compensation: :meth:`partial_fit` with ``half_life`` only: also accumulate with twice
         the half-life and take the bias as ``2 z0(h) - z0(2h)``, which removes the lag behind a
         linear drift (double exponential smoothing) at the price of more noise.
@@ -270,7 +272,7 @@ class ShapeFromMotionCalibrator:
         """
         C, z0, diag = self._fit_unit_frame(Z, magnitudes)
         for name in ("stats_", "stats_slow_", "stats_bias_", "stats_bias_slow_",
-                     "stream_counts_", "_pending_known_loads", "_stream_bias"):
+                     "stream_counts_", "_pending_known_loads", "_stream_bias", "_bias_ref"):
             self.__dict__.pop(name, None)  # a new fit starts a new stream
         self.diagnostics_ = diag
         self.calibration_ = self._calibration(C, z0, "arbitrary", "unit")

@@ -50,9 +50,14 @@ def partial_fit(est, Z_chunk: np.ndarray, known_loads: tuple | None = None,
             f"Z_chunk has {Z.shape[1]} gauge columns but the stream so far has "
             f"{stats.n_gauges}; one calibrator streams one sensor."
         )
-    stats.update(Z)
-    est.stats_ = stats
     hb = bias_half_life_samples(est)
+    drift = None
+    if hb is not None and getattr(est, "_stream_bias", None) is not None:
+        # the shape stream sees the readings with the tracked bias drift removed, so that its
+        # long window holds one ellipsoid rather than one smeared along the drift
+        drift = est._stream_bias - est._bias_ref
+    stats.update(Z if drift is None else Z - drift)
+    est.stats_ = stats
     if hb is not None:
         for name, h in (("stats_bias_", hb), ("stats_bias_slow_", 2.0 * hb)):
             if name == "stats_bias_slow_" and not est.lag_compensation:
@@ -144,6 +149,8 @@ def _refresh_bias(est) -> None:
         z0 = getattr(est, "_stream_bias", None)
         if z0 is None:
             return
+    if getattr(est, "_stream_bias", None) is None:
+        est._bias_ref = z0.copy()  # the shape stream's bias: drift is measured from here
     est._stream_bias = z0
     est.calibration_ = dataclasses.replace(cal, bias_=z0)
 
