@@ -279,6 +279,9 @@ class Primitive:
         """
         if not self._is_single(obs):
             return self.predict_features(self.features(obs)), None
+        if isinstance(obs, Mapping):  # one step: each value (d_k,) becomes a row (1, d_k)
+            obs = {k: np.asarray(obs[k], dtype=np.float64).reshape(1, -1)
+                   for k in (self.obs_keys or obs)}
         s = flatten_observations(obs, self.obs_keys, self.obs_dims, "obs")[0]
         if s.shape[0] != self.d_s:
             raise PrimordialError(f"obs has {s.shape[0]} channels; expected d_s={self.d_s}.")

@@ -192,6 +192,13 @@ def test_recorded_episodes_and_dict_observations_are_accepted(switching):
     assert ext2.library_.obs_keys == ("gauges", "wrench")
     obs = {"gauges": S[0][:3, :5], "wrench": S[0][:3, 5:]}
     assert np.allclose(ext2.library_[0].predict(obs)[0], switching.lib[0].predict(S[0][:3])[0])
+    # one step as an env gives it: each key a (d_k,) vector (float32, as Gymnasium's Box)
+    p2 = ext2.library_[0]
+    p2.reset()
+    step = {"gauges": S[0][0, :5].astype(np.float32), "wrench": S[0][0, 5:].astype(np.float32)}
+    a_step, state = p2.predict(step, episode_start=np.array([True]))
+    assert state is None and a_step.shape == (A[0].shape[1],)
+    assert np.allclose(a_step, switching.lib[0].predict(S[0][:1])[0][0], rtol=1e-5, atol=1e-6)
     # Minari-style episodes: T + 1 observations for T actions
     minari = [SimpleNamespace(observations=np.r_[s, s[-1:]], actions=a)
               for s, a in zip(S, A, strict=True)]
