@@ -129,15 +129,21 @@ def run_seed(seed: int, snr: float, sensor_noise: bool, bc_epochs: int) -> dict[
     return out
 
 
+#: Metrics where higher is better: their worse tail is the 10th percentile.
+_HIGHER_BETTER = ("acc", "hit")
+
+
 def _stat(rows: list[dict], key: str) -> str:
+    """``median [worse tail]``: p10 for accuracies and hit rates, p90 for errors and times."""
     vals = np.array([r[key] for r in rows if key in r], dtype=float)
     if vals.size == 0:
         return "n/a"
-    return f"{np.median(vals):.4g} [{np.quantile(vals, 0.9):.4g}]"
+    q = 0.1 if any(h in key for h in _HIGHER_BETTER) else 0.9
+    return f"{np.median(vals):.4g} [{np.quantile(vals, q):.4g}]"
 
 
 def report(rows: list[dict], title: str) -> list[tuple[str, bool, str]]:
-    print(f"\n== {title}: {len(rows)} seeds, median [p90] ==")
+    print(f"\n== {title}: {len(rows)} seeds, median [p10 of acc/hit, p90 of the rest] ==")
     metrics = ["n", "K err", "held-out acc", "acc w/ novelty", "novel hit", "false alarm",
                "gate acc",
                "act rmse", "fit s"]
