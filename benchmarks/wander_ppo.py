@@ -57,7 +57,13 @@ def main() -> None:
     parser.add_argument("--out", default="benchmarks/results/wander_ppo.json")
     parser.add_argument("--model", default="out/wander_ppo/ppo_wander.zip")
     parser.add_argument("--resume", action="store_true")
+    parser.add_argument("--throughput", type=int, default=0, metavar="STEPS",
+                        help="only measure vec-env steps/s (random actions) at 1 and 2 "
+                             "subprocess workers, STEPS per worker, and exit")
     args = parser.parse_args()
+    if args.throughput:
+        throughput(args.throughput, args.train_minutes)
+        return
 
     import torch
     from stable_baselines3 import PPO
@@ -116,6 +122,47 @@ def main() -> None:
         record_point()
     venv.close()
     print(f"# done: {model.num_timesteps} steps, {train_wall:.0f} s training wall clock")
+
+
+def throughput(steps: int, train_minutes: float, repeats: int = 3) -> None:
+    """Env steps/s of ``SubprocVecEnv`` with 1 and 2 workers (and one plain env), random
+    actions, resets included as they come; best of ``repeats``; with the load average."""
+    import gymnasium as gym
+
+    out = {"load_avg_before": os.getloadavg(), "steps_per_worker": steps, "results": {}}
+    episode = steps_for_minutes(train_minutes)
+    rng = np.random.default_rng(0)
+    env = gym.make(ENV_ID, max_episode_steps=episode)
+    env.reset(seed=0)
+    best = 0.0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            _, _, te, tr, _ = env.step(rng.uniform(-1, 1, 2))
+            if te or tr:
+                env.reset()
+        best = max(best, steps / (time.perf_counter() - t0))
+    env.close()
+    out["results"]["single env, same process"] = best
+    for n in (1, 2):
+        venv = make_training_env(n, episode, seed=0)
+        venv.reset()
+        best = 0.0
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                venv.step(rng.uniform(-1, 1, (n, 2)).astype(np.float32))
+            best = max(best, n * steps / (time.perf_counter() - t0))
+        venv.close()
+        out["results"][f"SubprocVecEnv x{n}"] = best
+    out["load_avg_after"] = os.getloadavg()
+    for k, v in out["results"].items():
+        print(f"{k:<28} {v:8.0f} env steps/s")
+    print(f"load average (1, 5, 15 min) before {tuple(round(x, 1) for x in out['load_avg_before'])}"
+          f", after {tuple(round(x, 1) for x in out['load_avg_after'])} on {os.cpu_count()} CPUs")
+    path = Path("benchmarks/results/wander_vec_throughput.json")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":

@@ -44,10 +44,15 @@ from typing import Any
 
 import numpy as np
 
-import sfm_envs  # noqa: F401
-from sfm_envs.envs.wander.metrics import episode_metrics, summarize
-from sfm_envs.operators import make_naive_controller, make_operator
-from sfm_toolkit.wander_skills import (
+# the script's folder holds benchmarks/primordial.py, which would shadow the package
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
+
+import primordial  # noqa: E402, F401 - the package, before benchmarks/ joins the path
+import sfm_envs  # noqa: E402, F401
+from sfm_envs.envs.wander.metrics import episode_metrics, summarize  # noqa: E402
+from sfm_envs.operators import make_naive_controller, make_operator  # noqa: E402
+from sfm_toolkit.wander_skills import (  # noqa: E402
     DelayedFeatures,
     FeaturePolicy,
     demonstration_features,
@@ -56,7 +61,7 @@ from sfm_toolkit.wander_skills import (
     steps_for_minutes,
 )
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.append(str(_HERE))  # for skill_baselines
 
 DT = 0.05
 STUCK_10S = 10.0
@@ -89,7 +94,7 @@ def score(make: Any, arenas: list[int], steps: int, deterministic: bool, name: s
                "longest_stuck": m.longest_stuck}
         rows.append(row)
         if not quiet:
-            print(f"{k:>5} {name:<8} {m.coverage:>6.3f} {m.collisions_per_minute:>8.2f} "
+            print(f"{k:>5} {name:<12} {m.coverage:>6.3f} {m.collisions_per_minute:>8.2f} "
                   f"{m.stalled_fraction:>7.3f} {m.stuck_fraction:>6.3f} {m10.stuck_fraction:>7.3f}"
                   f" {m.n_jams:>4d} {m.n_unescaped:>5d} {med:>9.1f} {m.longest_stuck:>9.1f}",
                   flush=True)
@@ -151,6 +156,8 @@ def main() -> None:
     parser.add_argument("--ppo-curve", type=Path,
                         default=Path("benchmarks/results/wander_ppo.json"))
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/wander_skill.json"))
+    parser.add_argument("--tag", default="",
+                        help="suffix of the skill/bc rows (several recipes in one results file)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args()
     keys = [k for k in args.obs_keys.split(",") if k]
@@ -177,16 +184,17 @@ def main() -> None:
     if "skill" in methods or "bc" in methods:
         res, fit_wall, demo_s = extract_skill(args.datasets, keys, lags, args.use_labels,
                                               args.skills, args.data_path)
-        result["recipe"] = {"datasets": args.datasets, "obs_keys": keys, "lags": lags,
-                            "use_labels": args.use_labels, "demo_seconds": demo_s,
-                            "n_primitives": len(res.library),
-                            "primitive_labels": res.library.metadata.get("primitive_labels")}
+        result.setdefault("recipes", {})[f"skill{args.tag}"] = {
+            "datasets": args.datasets, "obs_keys": keys, "lags": lags,
+            "use_labels": args.use_labels, "demo_seconds": demo_s,
+            "n_primitives": len(res.library),
+            "primitive_labels": res.library.metadata.get("primitive_labels")}
     if "skill" in methods:
         from primordial import PrimitiveLibrary
 
         lib = PrimitiveLibrary.load(args.skills)
-        makers["skill"] = (lambda env: lib.policy(env), True,
-                           {"needs": f"{demo_s / 60:.1f} min demonstration",
+        makers[f"skill{args.tag}"] = (lambda env: lib.policy(env), True, {
+                            "needs": f"{demo_s / 60:.1f} min demonstration",
                             "demo_seconds": demo_s, "train_wall_s": fit_wall})
     if "bc" in methods:
         from skill_baselines import fit_bc
@@ -195,8 +203,9 @@ def main() -> None:
         t0 = time.perf_counter()
         bc = fit_bc(F, A)
         bc_wall = time.perf_counter() - t0
-        makers["bc"] = (lambda env: FeaturePolicy(bc, DelayedFeatures(keys, lags)), True,
-                        {"needs": f"{demo_s / 60:.1f} min demonstration",
+        makers[f"bc{args.tag}"] = (lambda env: FeaturePolicy(bc, DelayedFeatures(keys, lags)),
+                                   True, {
+                        "needs": f"{demo_s / 60:.1f} min demonstration",
                          "demo_seconds": demo_s, "train_wall_s": bc_wall,
                          "final_nll": bc.final_nll})
     if "ppo" in methods:
@@ -212,12 +221,12 @@ def main() -> None:
                           "train_wall_s": last.get("train_wall_s")})
 
     if not args.quiet:
-        print(f"{'arena':>5} {'method':<8} {'cover':>6} {'coll/min':>8} {'stalled':>7} "
+        print(f"{'arena':>5} {'method':<12} {'cover':>6} {'coll/min':>8} {'stalled':>7} "
               f"{'stuck':>6} {'stuck10':>7} {'jams':>4} {'unesc':>5} {'esc med s':>9} "
               f"{'longest s':>9}")
     for name, (make, det, info) in makers.items():
         out = score(make, arenas, steps, det, name, args.quiet)
-        if curve is not None and name in ("skill", "bc"):
+        if curve is not None and name.startswith(("skill", "bc")):
             s, _, _ = evaluate(make, curve["eval_arenas"],
                                steps_for_minutes(curve["eval_minutes"]), deterministic=det)
             out["on_ppo_eval_protocol"] = {k: _finite(v) for k, v in s.items()}
@@ -245,7 +254,7 @@ def report(result: dict[str, Any], curve: dict[str, Any] | None) -> None:
     print()
     print(f"summary over {len(result['arenas'])} arenas x {result['minutes']:g} min "
           "(means over episodes; escape medians pooled)")
-    head = f"{'method':<8} {'needs':<26} {'train s':>8} " + " ".join(
+    head = f"{'method':<12} {'needs':<26} {'train s':>8} " + " ".join(
         f"{c[:12]:>12}" for c, _ in cols)
     print(head)
     for name, m in ms.items():
@@ -255,14 +264,14 @@ def report(result: dict[str, Any], curve: dict[str, Any] | None) -> None:
             v = s.get(c)
             cells.append(f"{'nan' if v is None else fmt.format(v):>12}")
         tw = m.get("train_wall_s")
-        print(f"{name:<8} {m['needs']:<26} {'-' if tw is None else f'{tw:.0f}':>8} "
+        print(f"{name:<12} {m['needs']:<26} {'-' if tw is None else f'{tw:.0f}':>8} "
               + " ".join(cells))
     print("columns: coverage, collisions/min, stalled, stuck (3-s rule), stuck (10-s rule), "
           "escape median s, escape median of stall-started jams s, jams never escaped")
     if "teacher" in ms:
         t = ms["teacher"]["summary"]
-        for name in ("skill", "bc", "ppo"):
-            if name not in ms:
+        for name in ms:
+            if name in ("teacher", "naive"):
                 continue
             s = ms[name]["summary"]
             print(f"\ntargets for {name} (vs the teacher in the same arenas):")
@@ -292,8 +301,8 @@ def report(result: dict[str, Any], curve: dict[str, Any] | None) -> None:
               f"deterministic): {len(curve['curve'])} points up to {last['steps']} steps, "
               f"{last['train_wall_s']:.0f} s training wall clock (budget "
               f"{curve['budget_steps']} steps)")
-        for name in ("skill", "bc"):
-            lvl = ms.get(name, {}).get("on_ppo_eval_protocol")
+        for name in ms:
+            lvl = ms[name].get("on_ppo_eval_protocol")
             if not lvl:
                 continue
             hit = time_to_reach(curve, lvl)
