@@ -6,6 +6,8 @@
                   [--known-loads FILE.npz] [-o wrist.json] [--overwrite] [--data-path DIR]
                   [--dof auto|3|6] [--reference-error-deg X] [--mass-error FRAC] [--seed S]
                   [--json-report FILE] [--gauge-key gauges]
+    sfm-calibrate DATASET_ID [...] --method sfm --stream [--half-life S] [--bias-half-life S]
+                  [--lag-compensation] [--chunk S] [--known-loads FILE.npz] [-o FILE.json]
 
 Every episode of every dataset is a trial. Trials are grouped by the moment arm of their proof
 mass (``payload_offset``, sensor frame) and its mass; with at least three distinct arms whose end
@@ -25,6 +27,10 @@ The work is done by ``sfm_toolkit.calibrate_datasets`` (datasets to a result) an
 ``calibration.trials``, ``calibration.known_loads`` and ``calibration.trial_fits``; this module
 parses the arguments, checks the output files and prints the report. Its former helpers are
 re-exported here under their old names.
+
+``--stream`` streams the samples in recorded order through ``partial_fit`` (3-DOF, one constant
+load, constant memory; optional forgetting) and prints the estimate's error over time, each
+chunk predicted before it is streamed (``sfm_toolkit.stream_calibration``, ``docs/insitu.md``).
 """
 
 from __future__ import annotations
@@ -144,6 +150,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tool-com", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
                    help="its centre of mass, m, sensor frame (PumaWrist-v0: 0 0 0.03); the "
                         "6-DOF moment arm of a trial is the centre of mass of tool + proof mass")
+    s = p.add_argument_group("streaming (--stream, docs/insitu.md)")
+    s.add_argument("--stream", action="store_true",
+                   help="stream the samples in recorded order (partial_fit, 3-DOF, one load) "
+                        "and print the estimate's error over time")
+    s.add_argument("--half-life", type=float, default=None, metavar="S",
+                   help="forget old data with this half-life, seconds (default: none)")
+    s.add_argument("--bias-half-life", type=float, default=None, metavar="S",
+                   help="a shorter half-life for the bias, seconds (tracks bias drift)")
+    s.add_argument("--lag-compensation", action="store_true",
+                   help="remove the forgetting lag behind a linear drift (2 z0(h) - z0(2h))")
+    s.add_argument("--chunk", type=float, default=5.0, metavar="S",
+                   help="seconds per streamed chunk (default 5)")
     p.add_argument("--min-torque-excitation", type=float, default=MIN_TORQUE_EXCITATION,
                    metavar="NM", help="ls: torque rms (N·m) not explained by force above which "
                                       f"torques are fitted (default {MIN_TORQUE_EXCITATION})")
@@ -168,10 +186,21 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         raise CLIError(f"--tool-mass {args.tool_mass} must be a finite mass >= 0 (kg).")
     if args.tool_com is not None and not np.all(np.isfinite(args.tool_com)):
         raise CLIError("--tool-com must be 3 finite numbers (m, sensor frame).")
+    stream_only = [f for f, v in (("--half-life", args.half_life),
+                                  ("--bias-half-life", args.bias_half_life),
+                                  ("--lag-compensation", args.lag_compensation),
+                                  ("--chunk", args.chunk != 5.0)) if v]
+    if stream_only and not args.stream:
+        raise CLIError(f"{', '.join(stream_only)} apply to --stream only.")
+    if args.stream and (args.method != "sfm" or args.dof == "6"):
+        raise CLIError("--stream streams shape from motion, 3-DOF force: use --method sfm "
+                       "(and --dof auto or 3).")
     out = _check_output(args.output, args.overwrite, "output")
     json_out = _check_output(args.json_report, args.overwrite, "JSON report")
     if out is not None and json_out is not None and out.resolve() == json_out.resolve():
         raise CLIError("--output and --json-report name the same file.")
+    if args.stream:
+        return _run_stream(args, out, json_out)
     result = calibrate_datasets(
         args.dataset_ids, args.method, known_loads=args.known_loads, bias=args.bias,
         dof=args.dof, data_path=args.data_path, gauge_key=args.gauge_key,
@@ -185,6 +214,32 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if out is not None:
         cal.save(out)
     print(format_report(rep, prog=PROG), flush=True)
+    if json_out is not None:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        json_out.write_text(json.dumps(jsonable(rep), indent=2) + "\n", encoding="utf-8")
+    return rep
+
+
+def _run_stream(args: argparse.Namespace, out: Path | None, json_out: Path | None
+                ) -> dict[str, Any]:
+    from sfm_toolkit.stream_calibration import stream_datasets
+
+    result = stream_datasets(
+        args.dataset_ids, known_loads=args.known_loads, bias=args.bias,
+        half_life=args.half_life, bias_half_life=args.bias_half_life,
+        lag_compensation=args.lag_compensation, chunk_seconds=args.chunk,
+        data_path=args.data_path, gauge_key=args.gauge_key)
+    rep = result.to_dict()
+    rep["output"] = None if out is None else str(out)
+    print(f"{PROG} --stream: datasets " + ", ".join(d["id"] for d in result.datasets))
+    print(result.report(), flush=True)
+    if out is not None:
+        if result.calibration is None:
+            raise CLIError("no calibration to write: the data never excited the sensor enough "
+                           "(see the hold reasons above).")
+        result.calibration.metadata["tool"] = f"{PROG} --stream"
+        result.calibration.save(out)
+        print(f"calibration written to {out}")
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps(jsonable(rep), indent=2) + "\n", encoding="utf-8")

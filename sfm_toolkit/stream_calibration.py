@@ -157,7 +157,7 @@ def stream_datasets(
     if sample_period is None:
         sample_period = _control_dt(dataset_ids, data_path)
     known = _known(known_loads, group.Z.shape[1])
-    kl = None if known is None else (known.Z, known.F)
+    kl = None if known is None else (known[0], known[1])
     est = ShapeFromMotionCalibrator(bias=bias, refine="none", half_life=half_life,
                                     bias_half_life=bias_half_life,
                                     lag_compensation=lag_compensation,
