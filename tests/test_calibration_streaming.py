@@ -279,3 +279,29 @@ def test_linear_solution_refuses_thin_statistics():
         MomentStatistics(8, half_life=-1)
     with pytest.raises(CalibrationError, match="no samples"):
         MomentStatistics(8).mean()
+
+
+def test_bias_half_life_tracks_a_drift_with_a_long_shape_window():
+    """Shape on a long window (the tracked drift removed from its statistics), bias on a short
+    one: the force error after a 100-count ramp stays near the noise, a single forgetting rate
+    of the same length lags."""
+    sensor = StrainGaugeSensor(seed=6, quantize=False)
+    rng = np.random.default_rng(8)
+    Zk, Fk = known(sensor)
+    v = rng.normal(size=sensor.n_gauges)
+    v *= 5.0 / 1000.0 / np.sqrt(np.mean(v * v))
+    ests = {"long": ShapeFromMotionCalibrator(refine="none", half_life=5000.0),
+            "split": ShapeFromMotionCalibrator(refine="none", half_life=5000.0,
+                                               bias_half_life=300.0, lag_compensation=True)}
+    n, chunk = 20_000, 250
+    for start in range(0, n, chunk):
+        idx = np.arange(start, start + chunk)
+        Z = readings(sensor, directions(rng, chunk), rng, bias_offset=idx[:, None] * v)
+        for est in ests.values():
+            est.partial_fit(Z, known_loads=(Zk, Fk) if start == 0 else None)
+    F = G * directions(rng, 500)
+    Z_now = sensor.noise_free(np.c_[F, np.cross(ARM, F)]) + n * v
+    err = {k: np.sqrt(np.mean((e.predict(Z_now) - F) ** 2)) for k, e in ests.items()}
+    assert err["split"] < 0.2 * err["long"]
+    assert err["split"] < 0.02
+    assert ests["split"].diagnostics_["bias_held"] is False
