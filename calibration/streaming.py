@@ -392,6 +392,7 @@ def bias_solution(
     radius: float = 1.0,
     noise_std: float = 0.0,
     min_excitation: float = 0.005,
+    max_residual: float = 0.02,
     max_iter: int = 20,
 ) -> tuple[np.ndarray, dict]:
     """The bias ``z0 (p,)`` of readings with a known calibration matrix ``C (d, p)``.
@@ -404,7 +405,9 @@ def bias_solution(
     of a sphere of known radius than a whole ellipsoid, so a short forgetting window suffices.
     The bias outside the load subspace is the weighted mean there. Raises
     :class:`InsufficientExcitationError` when ``λ_min E[v vᵀ]`` (``v`` the unit directions from
-    the centre) is below ``min_excitation``: a still robot or too narrow a cone.
+    the centre) is below ``min_excitation`` (a still robot or too narrow a cone), when Newton's
+    method does not converge to a minimum, or when the rms magnitude error at the solution
+    exceeds ``max_residual`` of the radius (the load was not constant, or the matrix is wrong).
     """
     C = np.asarray(C, dtype=float)
     d, p = C.shape
@@ -418,6 +421,7 @@ def bias_solution(
     h_quad = np.where(jq == kq, 1.0, 0.0)
     c = np.zeros(d)
     scale2 = radius**2
+    converged = False
     for _ in range(max_iter):
         h = np.zeros(M.shape[0])  # e = ‖u - c‖² - r² = hᵀ m(u)
         h[0] = c @ c - r2
@@ -430,16 +434,32 @@ def bias_solution(
         euu = M[1:d + 1, 1:d + 1]
         second = euu - np.outer(eu, c) - np.outer(c, eu) + np.outer(c, c)  # E[(u-c)(u-c)ᵀ]
         H = 8.0 * second + 4.0 * e_mean * np.eye(d)
+        if np.linalg.eigvalsh(0.5 * (H + H.T))[0] <= 0:
+            break  # not a minimum: no honest centre from these data
         step = np.linalg.solve(H, grad)
         c = c - step
-        if float(step @ step) <= 1e-24 * scale2:
+        if float(step @ step) <= 1e-20 * scale2:
+            converged = True
             break
     eu = M[0, 1:d + 1]
     euu = M[1:d + 1, 1:d + 1]
     second = (euu - np.outer(eu, c) - np.outer(c, eu) + np.outer(c, c)) / max(r2, 1e-300)
     excitation = float(np.linalg.eigvalsh(0.5 * (second + second.T))[0])
-    info = {"bias_excitation": excitation, "bias_effective_samples": stats.effective_samples}
-    if not np.all(np.isfinite(c)) or excitation < min_excitation:
+    h = np.zeros(M.shape[0])
+    h[0], h[1:d + 1], h[d + 1:] = c @ c - r2, -2.0 * c, h_quad
+    residual = float(np.sqrt(max(h @ M @ h, 0.0)) / (2.0 * radius**2))  # rms ‖u-c‖/r - 1
+    info = {"bias_excitation": excitation, "bias_effective_samples": stats.effective_samples,
+            "bias_magnitude_residual": residual}
+    if not converged or not np.all(np.isfinite(c)):
+        raise InsufficientExcitationError(
+            "the bias fit did not converge to a minimum: the recent directions cannot place "
+            "the centre.")
+    if residual > max_residual:
+        raise InsufficientExcitationError(
+            f"the recent readings do not lie on the sphere of the current calibration (rms "
+            f"magnitude error {100 * residual:.2f} % > {100 * max_residual:g} %): the load "
+            "changed (contact?) or the matrix is stale.")
+    if excitation < min_excitation:
         raise InsufficientExcitationError(
             f"bias excitation λ_min E[v vᵀ] = {excitation:.4f} < {min_excitation} (whole "
             "sphere 0.333): the recent directions are too few to place the centre (a still "

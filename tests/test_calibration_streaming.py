@@ -204,7 +204,7 @@ def test_bias_stream_tracks_with_a_known_shape():
     # a still robot cannot place the centre
     still = MomentStatistics(sensor.n_gauges).update(
         readings(sensor, np.tile([[0.0, 0.0, 1.0]], (500, 1)), rng))
-    with pytest.raises(CalibrationError, match="bias excitation"):
+    with pytest.raises(CalibrationError, match="bias excitation|did not converge"):
         bias_solution(still, C, est.calibration_.bias_, radius=est.alignment_.scale)
 
 
@@ -305,3 +305,18 @@ def test_bias_half_life_tracks_a_drift_with_a_long_shape_window():
     assert err["split"] < 0.2 * err["long"]
     assert err["split"] < 0.02
     assert ests["split"].diagnostics_["bias_held"] is False
+
+
+def test_bias_fit_refuses_readings_off_the_sphere():
+    """A changed load (e.g. contact) does not lie on the calibration's sphere: held."""
+    sensor = StrainGaugeSensor(seed=5, quantize=False)
+    rng = np.random.default_rng(9)
+    est = ShapeFromMotionCalibrator(refine="none").fit(
+        readings(sensor, directions(rng, 6000), rng), known_loads=known(sensor))
+    u = directions(rng, 2000)
+    f = G * u * rng.uniform(0.5, 1.5, size=(2000, 1))  # magnitudes vary by ±50 %
+    Z = sensor.measure(np.c_[f, np.cross(ARM, f)], rng=rng)
+    st = MomentStatistics(sensor.n_gauges).update(Z)
+    with pytest.raises(CalibrationError, match="do not lie on the sphere"):
+        bias_solution(st, est.calibration_.matrix_, est.calibration_.bias_,
+                      radius=est.alignment_.scale)
