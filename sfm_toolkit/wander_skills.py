@@ -22,7 +22,7 @@ import sfm_envs  # noqa: F401
 from sfm_envs.envs.wander.metrics import EpisodeMetrics, EpisodeRecorder, summarize
 
 __all__ = ["ENV_ID", "run_arena", "evaluate", "steps_for_minutes", "make_training_env",
-           "WANDER_OBS_KEYS", "WANDER_LAGS", "DEMO_SEEDS", "DEMO_STEPS",
+           "WANDER_OBS_KEYS", "WANDER_LAGS", "DEMO_SEED", "DEMO_EPISODES", "DEMO_STEPS",
            "DelayedFeatures", "FeaturePolicy", "demonstration_features"]
 
 ENV_ID = "sfm_envs/Wander-v0"
@@ -30,10 +30,11 @@ ENV_ID = "sfm_envs/Wander-v0"
 #: The extraction recipe that works for Wander-v0 (docs/wander_skill.md: the evidence).
 WANDER_OBS_KEYS = ("ranges", "bump", "stalled")
 WANDER_LAGS = (0, 10, 20)
-#: The demonstration: 30-s teacher runs (``sfm-record --seed S --episodes 1
-#: --max-episode-steps 600 --stochastic``) with at least one escape, 10 of them = 5 min.
-DEMO_SEEDS = (1027, 1037, 1002, 1004, 1005, 1006, 1010, 1020, 1032, 1034)
-DEMO_STEPS = 600
+#: The demonstration: ``sfm-record sfm_envs/Wander-v0 --task wander --device scripted
+#: --stochastic --seed 500 --episodes 5 --max-episode-steps 1200`` (5 x 1 min = 5 min).
+DEMO_SEED = 500
+DEMO_EPISODES = 5
+DEMO_STEPS = 1200
 ControllerFactory = Callable[[gym.Env], Any]
 
 
