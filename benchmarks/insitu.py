@@ -1,6 +1,6 @@
 """In-situ calibration of a drifting wrist sensor from the robot's everyday motion.
 
-Run: ``nice python benchmarks/insitu.py [--hours 1] [--seed 0] [--out out/insitu]``
+Run: ``nice python benchmarks/insitu.py [--hours 1] [--seed 0] [--bias-walk 0.002] [--out DIR]``
 (one simulated hour is 180,000 PumaWrist-v0 steps: a few minutes on a free machine).
 
 The run: ``PumaWrist-v0`` (``task="calibrate"``, its 1 kg payload at 0.1 m standing in for the
@@ -18,6 +18,9 @@ Estimates, evaluated against the recorded true wrench on each 5 s chunk *before*
   ``--warmup`` s of free motion, with the known loads;
 * ``stream``: ``partial_fit`` on every chunk, no forgetting;
 * ``stream h=..``: ``partial_fit`` with forgetting half-lives ``--half-lives`` (s);
+* ``comp h=..``: the same with ``lag_compensation`` (bias ``2 z0(h) - z0(2h)``);
+* ``bias h=..`` / ``bias+comp h=..``: the shape on ``--shape-half-life`` (s), the bias on its own
+  stream with the half-lives ``--bias-half-lives`` (without / with lag compensation);
 * ``noise floor``: the sensor's true (drifted) 3-DOF calibration at the tool's arm applied to the
   same readings: the error of a perfect linear calibration (noise and quantization).
 

@@ -454,8 +454,10 @@ class ShapeFromMotionCalibrator:
         samples, no singular-value gap, direction coverage below ``min_coverage``, no ellipsoid)
         the previous calibration is kept and ``diagnostics_["held"]`` is true, with the reason
         in ``diagnostics_["hold_reason"]``; known loads given then are applied at the next
-        accepted update. Only the linear (noise-corrected) solution is streamed; 3-D or planar
-        forces (``fit_trials`` has no streaming form).
+        accepted update. With ``bias_half_life`` the bias is refitted on its own stream after
+        the shape and held on its own (``diagnostics_["bias_held"]``, ``"bias_hold_reason"``).
+        Only the linear (noise-corrected) solution is streamed; 3-D or planar forces
+        (``fit_trials`` has no streaming form). See ``docs/insitu.md``.
         """
         return _streaming.partial_fit(self, Z_chunk, known_loads, prior)
 
