@@ -147,7 +147,7 @@ def simulate(args: argparse.Namespace) -> dict:
             e = est.calibration_.bias_ - bias_all[start]
             bias_err[k].append((start * dt, e))
             est.partial_fit(Z)
-            held[k] += bool(est.diagnostics_["held"])
+            held[k] += bool(est.diagnostics_["held"] or est.diagnostics_.get("bias_held"))
         rows.append(row)
         if stop in (warm + chunk * 2, 10**4, 5 * 10**4, 10**5) or stop == n_steps:
             memory.append((stop, {k: len(pickle.dumps(streams[k])) for k in names[:2]}))
@@ -303,7 +303,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\nhalf-life trade-off (after {args.warmup + args.settle:g} s; lag of the bias "
           "estimate behind the truth, measured against the drift velocity)")
     print(f"{'estimate':>16} | {'eff. samples':>12} | {'lag (s)':>8} | {'bias noise':>10} | "
-          f"{'force rms':>9} | {'median x floor':>14} | {'max x floor':>11} | {'<=2x':>6} | held")
+          f"{'force rms':>9} | {'median x floor':>14} | {'max x floor':>11} | {'<=2x':>6} | "
+          "held (shape or bias)")
     for r in trade:
         print(f"{r['estimate']:>16} | {r['effective_samples']:12.0f} | {r['lag_s']:8.1f} | "
               f"{r['bias_noise_counts']:10.2f} | {r['force_rms']:9.4f} | "
