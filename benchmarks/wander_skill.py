@@ -57,6 +57,7 @@ from sfm_toolkit.wander_skills import (  # noqa: E402
     FeaturePolicy,
     demonstration_features,
     evaluate,
+    least_squares_library,
     run_arena,
     steps_for_minutes,
 )
@@ -148,6 +149,10 @@ def main() -> None:
     parser.add_argument("--obs-keys", default="ranges,bump,stalled")
     parser.add_argument("--lags", default="4,8,12,16,20,24")
     parser.add_argument("--use-labels", action="store_true")
+    parser.add_argument("--fit", choices=("tls", "ls"), default="tls",
+                        help="tls: sfm_toolkit.skills.extract (primordial's TLS primitives); ls: "
+                             "one least-squares primitive per recorded label "
+                             "(sfm_toolkit.wander_skills.least_squares_library)")
     parser.add_argument("--skills", type=Path, default=Path("out/wander_skills/skills.json"))
     parser.add_argument("--methods", default="teacher,naive,skill,bc,ppo")
     parser.add_argument("--arenas", type=int, default=20)
@@ -184,15 +189,21 @@ def main() -> None:
     if "skill" in methods or "bc" in methods:
         res, fit_wall, demo_s = extract_skill(args.datasets, keys, lags, args.use_labels,
                                               args.skills, args.data_path)
+        if args.fit == "ls":
+            t0 = time.perf_counter()
+            least_squares_library(res.sequences, lags).save(args.skills)
+            fit_wall = time.perf_counter() - t0
         result.setdefault("recipes", {})[f"skill{args.tag}"] = {
             "datasets": args.datasets, "obs_keys": keys, "lags": lags,
-            "use_labels": args.use_labels, "demo_seconds": demo_s,
+            "use_labels": args.use_labels, "fit": args.fit, "demo_seconds": demo_s,
             "n_primitives": len(res.library),
             "primitive_labels": res.library.metadata.get("primitive_labels")}
     if "skill" in methods:
         from primordial import PrimitiveLibrary
 
         lib = PrimitiveLibrary.load(args.skills)
+        result["recipes"][f"skill{args.tag}"].update(
+            n_primitives=len(lib), primitive_labels=lib.metadata.get("primitive_labels"))
         makers[f"skill{args.tag}"] = (lambda env: lib.policy(env), True, {
                             "needs": f"{demo_s / 60:.1f} min demonstration",
                             "demo_seconds": demo_s, "train_wall_s": fit_wall})

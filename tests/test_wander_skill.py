@@ -109,3 +109,32 @@ def test_vectorised_envs_and_ppo_smoke(tmp_path) -> None:
     a, _ = loaded.predict(o, deterministic=True)
     assert a.shape == (2,) and np.all(np.isfinite(a))
     env.close()
+
+
+def test_least_squares_library_round_trips_and_acts(demo: tuple[str, object], tmp_path) -> None:
+    from sfm_toolkit.skills import load_demonstrations
+    from sfm_toolkit.wander_skills import least_squares_library
+
+    ds, root = demo
+    seqs = load_demonstrations(ds, WANDER_OBS_KEYS, data_path=root)
+    lib = least_squares_library(seqs, WANDER_LAGS)
+    assert lib.metadata["primitive_labels"] == ["cruise", "back", "turn"]
+    # each primitive is the least-squares fit on its own steps: residuals orthogonal to φ
+    F = delay_embed(seqs[0].sensors, WANDER_LAGS)
+    lab = np.asarray(seqs[0].labels, dtype=str)
+    p = lib[0]
+    m = lab == "cruise"
+    R = seqs[0].actions[m] - F[m] @ p.K_.T - p.b_
+    assert np.abs(R.mean(0)).max() < 1e-8
+    assert np.abs(F[m].T @ R).max() / m.sum() < 1e-8
+    back = lib[1]
+    np.testing.assert_allclose(back.predict_features(F[lab == "back"]).mean(0),
+                               seqs[0].actions[lab == "back"].mean(0), atol=1e-8)
+    again = PrimitiveLibrary.load(lib.save(tmp_path / "ls.json"))
+    np.testing.assert_array_equal(again[0].K_, lib[0].K_)
+    env = gym.make(ENV_ID, arena_seed=7)
+    obs, _ = env.reset(seed=7)
+    pol = again.policy(env)
+    a, _ = pol.predict(obs)
+    assert a.shape == (2,) and np.all(np.abs(a) <= 1.0)
+    env.close()
