@@ -3,7 +3,17 @@
 ``calibration`` and ``primordial`` are pure numpy/scipy and never read datasets; ``sfm_envs``
 records and loads them and never imports the algorithms. The modules here join the two, one
 call from recorded Minari datasets to a result, for Python users; ``sfm_cli`` parses command-line
-arguments over them and formats their reports. (A skills module will join ``primordial`` here.)
+arguments over them and formats their reports.
+
+* :mod:`sfm_toolkit.calibrate`: wrist calibration from recorded datasets (``sfm-calibrate``);
+* :mod:`sfm_toolkit.stream_calibration`: the same, streamed through ``partial_fit``
+  (``sfm-calibrate --stream``);
+* :mod:`sfm_toolkit.skills` and :mod:`sfm_toolkit.puma_skills`: primitives from recorded PUMA
+  demonstrations, their recognition, replay and transformation (``sfm-skills``);
+* :mod:`sfm_toolkit.wander_skills`: the wandering skill scored in seeded arenas.
+
+Only the calibration entry points are imported here; import the skills modules by name (they
+load the environments).
 
 ::
 
