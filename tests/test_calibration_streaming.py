@@ -320,3 +320,17 @@ def test_bias_fit_refuses_readings_off_the_sphere():
     with pytest.raises(CalibrationError, match="do not lie on the sphere"):
         bias_solution(st, est.calibration_.matrix_, est.calibration_.bias_,
                       radius=est.alignment_.scale)
+
+
+def test_forgetting_streams_merge_after_ageing(data):
+    """With forgetting, shard 1 aged by the length of shard 2 plus shard 2 equals one stream
+    over both: the map-reduce recipe of docs/insitu.md."""
+    _, Z = data
+    h = 3000.0
+    one = MomentStatistics(8, half_life=h).update(Z[:7000]).update(Z[7000:])
+    first = MomentStatistics(8, half_life=h).update(Z[:7000]).age(Z.shape[0] - 7000)
+    second = MomentStatistics(8, half_life=h).update(Z[7000:])
+    merged = (first + second).shifted(one.origin)
+    assert merged.weight == pytest.approx(one.weight, rel=1e-12)
+    assert merged.effective_samples == pytest.approx(one.effective_samples, rel=1e-12)
+    assert np.allclose(merged.P, one.P, rtol=1e-9, atol=1e-10 * np.abs(one.P).max())
