@@ -7,6 +7,14 @@ transitions ``P(z_t = j | z_(t-1) = i) = ρ`` if ``i = j`` else ``(1 - ρ)/(K - 
 probability ``ρ`` from the training switch rate. The forward filter
 ``α_t ∝ N(u_t; μ, Σ) ⊙ (Pᵀ α_(t-1))`` is causal: the choice at ``t`` uses ``φ_≤t`` only, the
 actions never.
+
+The gate also keeps the label process estimated from the training segmentations, for offline
+recognition (:mod:`primordial.recognition`): transition probabilities
+``A_ij = (N_ij + 1) / (Σ_j N_ij + K)`` (``N_ij`` the training steps ``z_(t-1) = i, z_t = j``
+within sequences) and initial probabilities ``π⁰_k = (N⁰_k + 1) / (n_seq + K)`` (``N⁰_k`` the
+sequences that start with ``k``): the posterior means under a uniform Dirichlet prior. A
+demonstration that always runs ``guarded move -> accommodate`` gives a nearly left-to-right
+``A`` and ``π⁰`` nearly certain of the first primitive.
 """
 
 from __future__ import annotations
@@ -17,7 +25,7 @@ from typing import Any
 import numpy as np
 from scipy.special import logsumexp
 
-__all__ = ["ObservationGate"]
+__all__ = ["ObservationGate", "label_process"]
 
 #: Variance added to each scaled feature's covariance (scaled spread = 1).
 GATE_RIDGE = 1e-3
@@ -27,11 +35,14 @@ class ObservationGate:
     """Per-primitive Gaussians of the scaled features and a sticky HMM forward filter.
 
     Attributes: ``means (K, d_f)``, ``covs (K, d_f, d_f)`` (scaled units), ``log_prior (K,)``,
-    ``stay`` (ρ), ``scale (d_f,)`` (the feature divisors ``σ_φ``).
+    ``stay`` (ρ), ``scale (d_f,)`` (the feature divisors ``σ_φ``), ``transitions (K, K)``
+    (``A``, rows sum to 1) and ``initial (K,)`` (``π⁰``) of the training label process; both
+    default (older files) to the sticky chain ``ρ`` started from the prior.
     """
 
     def __init__(self, means: np.ndarray, covs: np.ndarray, log_prior: np.ndarray,
-                 stay: float, scale: np.ndarray) -> None:
+                 stay: float, scale: np.ndarray, transitions: np.ndarray | None = None,
+                 initial: np.ndarray | None = None) -> None:
         self.means = np.asarray(means, dtype=np.float64)
         self.covs = np.asarray(covs, dtype=np.float64)
         self.log_prior = np.asarray(log_prior, dtype=np.float64)
@@ -45,6 +56,18 @@ class ObservationGate:
         off = (1.0 - self.stay) / (k - 1) if k > 1 else 0.0
         self._logP = np.log(np.where(np.eye(k, dtype=bool), self.stay if k > 1 else 1.0,
                                      max(off, 1e-300)))
+        self.transitions = (np.exp(self._logP) if transitions is None
+                            else np.asarray(transitions, dtype=np.float64))
+        self.initial = (np.exp(self.log_prior) if initial is None
+                        else np.asarray(initial, dtype=np.float64).reshape(-1))
+        if self.transitions.shape != (k, k) or self.initial.shape != (k,):
+            raise ValueError(f"transitions {self.transitions.shape} / initial "
+                             f"{self.initial.shape}: expected ({k}, {k}) / ({k},).")
+        if (np.any(self.transitions <= 0) or np.any(self.initial <= 0)
+                or not np.allclose(self.transitions.sum(1), 1.0)
+                or not np.isclose(self.initial.sum(), 1.0)):
+            raise ValueError("transitions rows and initial must be positive probabilities "
+                             "summing to 1; refit the gate (ObservationGate.fit).")
 
     @property
     def n_primitives(self) -> int:
@@ -73,7 +96,8 @@ class ObservationGate:
         n_switch = sum(int(np.sum(zi[1:] != zi[:-1])) for zi in labels)
         stay = float(np.clip(1.0 - (n_switch + 1) / z.size, 0.5, 0.999))
         prior = (counts + 1.0) / (counts.sum() + n_primitives)
-        return cls(means, covs, np.log(prior), stay, scale)
+        trans, init = label_process(labels, n_primitives)
+        return cls(means, covs, np.log(prior), stay, scale, trans, init)
 
     def log_likelihood(self, F: np.ndarray) -> np.ndarray:
         """``log N(u_t; μ_k, Σ_k)`` ``(T, K)`` for raw features ``F (T, d_f)``."""
@@ -120,8 +144,28 @@ class ObservationGate:
     def to_dict(self) -> dict[str, Any]:
         return {"means": self.means.tolist(), "covs": self.covs.tolist(),
                 "log_prior": self.log_prior.tolist(), "stay": self.stay,
-                "scale": self.scale.tolist()}
+                "scale": self.scale.tolist(), "transitions": self.transitions.tolist(),
+                "initial": self.initial.tolist()}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> ObservationGate:
-        return cls(d["means"], d["covs"], d["log_prior"], d["stay"], d["scale"])
+        return cls(d["means"], d["covs"], d["log_prior"], d["stay"], d["scale"],
+                   d.get("transitions"), d.get("initial"))
+
+
+def label_process(labels: Sequence[np.ndarray], n_primitives: int
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """``A (K, K)``, ``π⁰ (K,)`` from training label sequences ``[z_i (T_i,)]`` (module
+    docstring: transition and first-label counts plus one)."""
+    k = int(n_primitives)
+    N = np.ones((k, k))
+    N0 = np.ones(k)
+    for z in labels:
+        z = np.asarray(z, dtype=int)
+        if z.size == 0:
+            continue
+        if z.min() < 0 or z.max() >= k:
+            raise ValueError(f"labels must be in 0..{k - 1}; got {z.min()}..{z.max()}.")
+        N0[z[0]] += 1
+        np.add.at(N, (z[:-1], z[1:]), 1)
+    return N / N.sum(1, keepdims=True), N0 / N0.sum()

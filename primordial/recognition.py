@@ -6,8 +6,16 @@ variable, where primitive ``k`` acts) is ``Segmentation.scores (T, K)``.
 
 Two penalised dynamic programmes:
 
-1. **Which primitive.** Viterbi over ``c_tk = d_a s_tk + log det Σ_k`` (``-2 log`` likelihood)
-   with the training's switch penalty ``λ`` -> ``z_t``.
+1. **Which primitive.** With the training label process (transitions ``A (K, K)``, initial
+   ``π⁰ (K,)``, :func:`primordial.gate.label_process`, kept in the library's gate): the most
+   probable path of the HMM ``z_t ~ A[z_(t-1)]``, ``a_t | φ_t, z_t ~ N(K_k φ_t + b_k, Σ_k)``,
+   i.e. Viterbi (:func:`viterbi_hmm`) over ``log p_tk = -(d_a s_tk + log det Σ_k) / 2`` with
+   ``log A`` and ``log π⁰`` -> ``z_t``. The temporal model is what tells two labels apart where
+   their controllers act alike (a free-space approach is the same controller under "guarded
+   move" and "accommodate"; the demonstrations always start with the first). Without a label
+   process (a one-primitive library, or ``temporal=False``): Viterbi over
+   ``c_tk = d_a s_tk + log det Σ_k`` (``-2 log`` likelihood) with the training's switch penalty
+   ``λ``.
 2. **Explained or novel.** Viterbi over two states with costs ``s_(t,z_t) / τ_(z_t)`` (explained)
    and ``1`` (novel), penalty ``λ_n``: a run of ``L`` steps is novel when its mean ratio exceeds
    ``1 + 2 λ_n / L``. ``λ_n`` is the smallest of ``(λ / d_a) × (1, 1.5, 2, 3, 4, 6)`` that flags
@@ -27,7 +35,7 @@ import numpy as np
 from primordial.segmentation import viterbi
 
 __all__ = ["Segmentation", "runs", "novelty_thresholds", "recognize_features", "novel_steps",
-           "calibrate_novelty_penalty"]
+           "calibrate_novelty_penalty", "viterbi_hmm"]
 
 #: Default quantile of the window-averaged training scores that sets the novelty threshold.
 NOVELTY_QUANTILE = 0.99
@@ -124,6 +132,25 @@ def calibrate_novelty_penalty(
     return evidence[-1][0], evidence
 
 
+def viterbi_hmm(log_lik: np.ndarray, log_trans: np.ndarray, log_init: np.ndarray) -> np.ndarray:
+    """Most probable state path ``z (T,)`` of an HMM: ``argmax log π⁰_(z_0) + Σ_t log p_(t z_t)
+    + Σ_(t>0) log A_(z_(t-1) z_t)`` for ``log p (T, K)``, ``log A (K, K)``, ``log π⁰ (K,)``."""
+    T, k = log_lik.shape
+    if T == 0:
+        return np.zeros(0, dtype=int)
+    back = np.empty((T, k), dtype=np.intp)
+    v = log_init + log_lik[0]
+    for t in range(1, T):
+        cand = v[:, None] + log_trans  # (from, to)
+        back[t] = np.argmax(cand, axis=0)
+        v = cand[back[t], np.arange(k)] + log_lik[t]
+    z = np.empty(T, dtype=int)
+    z[-1] = int(np.argmax(v))
+    for t in range(T - 1, 0, -1):
+        z[t - 1] = back[t, z[t]]
+    return z
+
+
 def recognize_features(
     scores: np.ndarray,
     logdets: np.ndarray,
@@ -132,9 +159,17 @@ def recognize_features(
     d_a: int,
     novelty: bool = True,
     novelty_penalty: float | None = None,
+    transitions: np.ndarray | None = None,
+    initial: np.ndarray | None = None,
 ) -> Segmentation:
-    """Segment one sequence from its scores ``s (T, K)`` (see the module docstring)."""
-    best = viterbi(d_a * scores + logdets[None, :], switch_penalty)
+    """Segment one sequence from its scores ``s (T, K)`` (see the module docstring);
+    ``transitions (K, K)`` and ``initial (K,)``: the label process (probabilities), else the
+    switch penalty alone."""
+    if transitions is not None and initial is not None and scores.shape[1] > 1:
+        log_lik = -0.5 * (d_a * scores + logdets[None, :])
+        best = viterbi_hmm(log_lik, np.log(transitions), np.log(initial))
+    else:
+        best = viterbi(d_a * scores + logdets[None, :], switch_penalty)
     ratio = scores[np.arange(scores.shape[0]), best] / thresholds[best]
     labels = best.copy()
     if novelty:
