@@ -166,19 +166,24 @@ class PrimitiveLibrary:
         A = self._actions(actions, F.shape[0])
         return np.stack([p.mahalanobis(F, A) / self.d_a for p in self.primitives], axis=1)
 
-    def recognize(self, observations: Any, actions: Any, novelty: bool = True
-                  ) -> Segmentation | list[Segmentation]:
+    def recognize(self, observations: Any, actions: Any, novelty: bool = True,
+                  temporal: bool = True) -> Segmentation | list[Segmentation]:
         """Which primitive explains each step (``-1``: none of them); see
-        :mod:`primordial.recognition`. A list of sequences gives a list of results."""
+        :mod:`primordial.recognition`. ``temporal``: use the training label process kept in the
+        gate (``False``: the switch penalty alone). A list of sequences gives a list of
+        results."""
         if isinstance(observations, (list, tuple)):
             if not isinstance(actions, (list, tuple)) or len(actions) != len(observations):
                 raise PrimordialError("give one action sequence per observation sequence.")
-            return [self.recognize(o, a, novelty) for o, a in
+            return [self.recognize(o, a, novelty, temporal) for o, a in
                     zip(observations, actions, strict=True)]
         s = self.scores(observations, actions)
         logdets = np.array([np.linalg.slogdet(p.residual_cov_)[1] for p in self.primitives])
+        g = self.gate_model if temporal else None
         return recognize_features(s, logdets, self.thresholds, self.switch_penalty, self.d_a,
-                                  novelty=novelty, novelty_penalty=self.novelty_penalty)
+                                  novelty=novelty, novelty_penalty=self.novelty_penalty,
+                                  transitions=None if g is None else g.transitions,
+                                  initial=None if g is None else g.initial)
 
     # -- gate and policy -------------------------------------------------------------------
     def gate_proba(self, observations: Any) -> np.ndarray:
