@@ -301,10 +301,34 @@ def _fit_models(Xts: Sequence[np.ndarray], labels: Sequence[np.ndarray], d_f: in
     return [Model(grams[c], d_f) for c in keep], keep
 
 
+def _outliers_included(Xts, labels, d_f, n_min, cap):
+    """Inlier masks ``[(T_i,)]``: a step is an outlier when its Mahalanobis exceeds ``cap`` under
+    its primitive fitted on *all* the steps labelled with it, the step included.
+
+    Judged by a fit that left them out, steps exciting feature directions the other steps do not
+    (the contact steps of a guarded move: few, and the only ones where the force varies) are
+    outliers of it however well one linear map explains them all, and stay out of every later
+    refit: the trimmed fit never sees the directions they excite (its rank falls) and keeps
+    flagging them. A glitch or a step at a switch is still an outlier of the fit including it.
+    """
+    models, keep = _fit_models(Xts, labels, d_f, n_min)
+    slot = {int(c): j for j, c in enumerate(keep)}
+    out = []
+    for X, z in zip(Xts, labels, strict=True):
+        ok = np.ones(z.size, dtype=bool)
+        for c, j in slot.items():
+            m = z == c
+            if m.any():
+                ok[m] = model_costs(X[m], [models[j]])[:, 0] - models[j].logdet <= cap
+        out.append(ok)
+    return out
+
+
 def _dp_refit(Xts, labels, d_f, penalty, n_min, max_iter):
     """Viterbi and refits until the labels stop changing; steps whose Mahalanobis under their
-    own model exceeds the ``1 - OUTLIER_ALPHA`` point of ``χ²(d_a)`` (a glitch, a step at a
-    switch) are labelled but left out of the refit, since one such step can pull a TLS fit."""
+    own model (fitted with them, :func:`_outliers_included`) exceeds the ``1 - OUTLIER_ALPHA``
+    point of ``χ²(d_a)`` (a glitch, a step at a switch) are labelled but left out of the refit,
+    since one such step can pull a TLS fit."""
     d_a = Xts[0].shape[1] - 1 - d_f
     cap = float(chi2.ppf(1 - OUTLIER_ALPHA, d_a))
     fit_labels = [z.copy() for z in labels]
@@ -312,14 +336,8 @@ def _dp_refit(Xts, labels, d_f, penalty, n_min, max_iter):
     inliers = [np.ones(X.shape[0], dtype=bool) for X in Xts]
     for it in range(1, max_iter + 1):
         models, _ = _fit_models(Xts, fit_labels, d_f, n_min)
-        logdet = np.array([m.logdet for m in models])
-        new, inliers = [], []
-        for X in Xts:
-            c = model_costs(X, models)
-            z = viterbi(c, penalty)
-            own = c[np.arange(z.size), z] - logdet[z]
-            new.append(z)
-            inliers.append(own <= cap)
+        new = [viterbi(model_costs(X, models), penalty) for X in Xts]
+        inliers = _outliers_included(Xts, new, d_f, n_min, cap)
         changed = any(not np.array_equal(a, b) for a, b in zip(new, labels, strict=True))
         labels = new
         fit_labels = [np.where(ok, z, -1) for z, ok in zip(labels, inliers, strict=True)]

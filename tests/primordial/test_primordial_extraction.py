@@ -268,3 +268,39 @@ def test_a_primitive_acting_in_runs_shorter_than_a_window_is_found():
     assert len(ext.library_) == 3 and len(ext.diagnostics_["segmentation"]["splits"]) == 1
     _, acc = match_labels(ext.labels_[0], z)
     assert acc > 0.99  # measured 1.000
+
+
+def _guarded_moves(rng, n_seq=6, T=140, contact=25, d_s=8, d_a=6):
+    """One primitive as in a few guarded moves: the sensor at rest (noise only) for most steps,
+    then a contact force building up in the last ``contact`` steps of each demonstration (the
+    only steps that excite the 6 force directions ``E (d_s, 6)``)."""
+    K = rng.normal(size=(d_a, d_s)) / np.sqrt(d_s)
+    b = rng.normal(size=d_a)
+    E = np.linalg.qr(rng.normal(size=(d_s, 6)))[0]
+    S_list, A_list = [], []
+    for _ in range(n_seq):
+        xi = np.zeros((T, 6))
+        xi[-contact:] = (np.linspace(0, 1, contact)[:, None] * rng.normal(scale=30.0, size=6)
+                         + rng.normal(scale=4.0, size=(contact, 6)).cumsum(0))
+        S = xi @ E.T
+        S_list.append(S + rng.normal(size=S.shape))
+        A_list.append(S @ K.T + b + rng.normal(size=(T, d_a)))
+    return K, E, S_list, A_list
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_few_demonstrations_keep_the_steps_that_excite_the_controller(seed):
+    # Outliers used to be judged by a fit that left them out: the greedy cover's cluster holds
+    # the rest steps only, its rank-1 fit flags every contact step, and refits without them
+    # never learn the directions they excite (measured before: ~145 of 840 steps dropped, rank
+    # 1-2, K err 0.97-1.01; after: none dropped, rank 6, K err as the fit on all steps).
+    K, E, S, A = _guarded_moves(np.random.default_rng(seed))
+    ext = SkillExtractor().fit(S, A)
+    lib = ext.library_
+    assert len(lib) == 1 and lib[0].n_samples_ == 840
+    assert ext.diagnostics_["segmentation"]["outliers"] == 0
+    Sc, Ac = np.concatenate(S), np.concatenate(A)
+    ref = fit_primitive(Sc, Ac, robust_scale(Sc)[0], robust_scale(Ac)[0])
+    assert lib[0].rank_ == ref.rank_ == 6
+    err = excited_error(lib[0].K_, K, E.T)
+    assert err < 0.05 and np.isclose(err, excited_error(ref.K_, K, E.T), rtol=1e-6)
