@@ -95,7 +95,8 @@ def _label_names(seqs: Sequence[Any]) -> list[str]:
     return names
 
 
-def _per_label_fit(seqs: Sequence[Any], lags: Sequence[int], names: Sequence[str]
+def _per_label_fit(seqs: Sequence[Any], lags: Sequence[int], names: Sequence[str],
+                   per_episode_offsets: bool = False,
                    ) -> tuple[list[Any], list[np.ndarray], np.ndarray, np.ndarray]:
     from primordial.data import delay_embed, robust_scale
     from primordial.primitive import fit_primitive
@@ -109,8 +110,35 @@ def _per_label_fit(seqs: Sequence[Any], lags: Sequence[int], names: Sequence[str
     layout = {"lags": tuple(lags), "obs_keys": seqs[0].sensor_keys,
               "obs_dims": tuple(s.stop - s.start for s in seqs[0].sensor_slices.values()),
               "d_s": seqs[0].sensors.shape[1]}
-    return [fit_primitive(Fc[lab == n], Ac[lab == n], f_scale, a_scale, **layout)
-            for n in names], F, f_scale, a_scale
+    if not per_episode_offsets:
+        return [fit_primitive(Fc[lab == n], Ac[lab == n], f_scale, a_scale, **layout)
+                for n in names], F, f_scale, a_scale
+    episode = np.concatenate([np.full(len(sq.actions), i) for i, sq in enumerate(seqs)])
+    return [_fixed_effects_fit(Fc[lab == n], Ac[lab == n], episode[lab == n], f_scale, a_scale,
+                               layout) for n in names], F, f_scale, a_scale
+
+
+def _fixed_effects_fit(F: np.ndarray, A: np.ndarray, episode: np.ndarray, f_scale: np.ndarray,
+                       a_scale: np.ndarray, layout: dict[str, Any]) -> Any:
+    """``a_t = K φ_t + b_i`` with ``K`` shared and one offset ``b_i`` per episode ``i``: the TLS
+    fit of ``K`` on each episode's centred ``φ`` and ``a`` (the within estimator), then the pooled
+    ``b = ā - K φ̄`` and the residual covariance ``Σ`` about it (what an unseen episode, whose
+    own offset is unknown, will show)."""
+    from primordial import Primitive
+    from primordial.primitive import COV_FLOOR, fit_primitive
+
+    Fw, Aw = F.copy(), A.copy()
+    for i in np.unique(episode):
+        m = episode == i
+        Fw[m] -= F[m].mean(0)
+        Aw[m] -= A[m].mean(0)
+    p = fit_primitive(Fw, Aw, f_scale, a_scale, **layout)
+    b = A.mean(0) - p.K_ @ F.mean(0)
+    R = A - F @ p.K_.T - b
+    cov = R.T @ R / len(R) + COV_FLOOR * np.diag(a_scale ** 2)
+    return Primitive(p.K_, b, cov, excited_directions=p.excited_directions_, rank=p.rank_,
+                     singular_values=p.singular_values_, gap=p.gap_, n_samples=p.n_samples_,
+                     noise_std=p.noise_std_, **layout)
 
 
 def estimate_delay(seqs: Sequence[Any], max_delay: int = 8) -> tuple[int, dict[int, float]]:
@@ -138,10 +166,16 @@ def estimate_delay(seqs: Sequence[Any], max_delay: int = 8) -> tuple[int, dict[i
     return min(table, key=table.__getitem__), table
 
 
-def library_from_labels(seqs: Sequence[Any], lags: Sequence[int] = (0,)) -> Any:
+def library_from_labels(seqs: Sequence[Any], lags: Sequence[int] = (0,),
+                        per_episode_offsets: bool = False) -> Any:
     """A ``PrimitiveLibrary`` with one TLS primitive per recorded label (first-seen order),
     its novelty thresholds and observation gate: supervised extraction from labelled episodes.
-    The label of each primitive is in ``metadata["primitive_labels"]``."""
+    The label of each primitive is in ``metadata["primitive_labels"]``.
+
+    ``per_episode_offsets``: fit each ``K`` with one offset per episode (fixed effects, see
+    :func:`_fixed_effects_fit`), for operators whose offset changes from episode to episode
+    (a damping operator re-tares on each episode's first reading: ``b_i = offset - K z_tare,i``,
+    :mod:`sfm_toolkit.puma_skills`); the library keeps the pooled offset."""
     from primordial import ObservationGate, PrimitiveLibrary
     from primordial.recognition import novelty_thresholds
     from primordial.segmentation import default_window
@@ -149,12 +183,13 @@ def library_from_labels(seqs: Sequence[Any], lags: Sequence[int] = (0,)) -> Any:
     names = _label_names(seqs)
     if not names:
         raise SkillsError("the episodes carry no labels; use the unsupervised extractor.")
-    prims, F, f_scale, a_scale = _per_label_fit(seqs, tuple(lags), names)
+    prims, F, f_scale, a_scale = _per_label_fit(seqs, tuple(lags), names,
+                                                per_episode_offsets)
     idx = {n: k for k, n in enumerate(names)}
     z = [np.array([idx.get(str(v), 0) for v in sq.labels]) for sq in seqs]
-    d_a = seqs[0].actions.shape[1]
-    own = [np.take_along_axis(np.stack([p.mahalanobis(f, sq.actions) / d_a for p in prims], 1),
-                              zi[:, None], 1)[:, 0] for f, sq, zi in zip(F, seqs, z, strict=True)]
+    own = _held_out_own_scores(seqs, tuple(lags), names, per_episode_offsets, F, z)
+    if own is None:  # too few episodes to hold any out: in-sample scores
+        own = [_own_scores(prims, f, sq.actions, zi) for f, sq, zi in zip(F, seqs, z, strict=True)]
     window = default_window(F[0].shape[1])
     n_total = sum(len(sq.actions) for sq in seqs)
     return PrimitiveLibrary(
@@ -164,6 +199,41 @@ def library_from_labels(seqs: Sequence[Any], lags: Sequence[int] = (0,)) -> Any:
         switch_penalty=float(np.log(n_total)),
         gate_model=ObservationGate.fit(F, z, len(prims), f_scale) if len(prims) > 1 else None,
         metadata={PRIMITIVE_LABELS: names, "n_steps": n_total, "n_sequences": len(seqs)})
+
+
+#: Episode folds for the novelty thresholds: each episode is scored by primitives fitted on the
+#: other folds, so that ``τ`` describes how well *unseen* demonstrations are explained.
+NOVELTY_FOLDS = 4
+
+
+def _own_scores(prims: Sequence[Any], F: np.ndarray, A: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``s_(t, z_t) (T,)``: each step's normalised score under its own label's primitive."""
+    S = np.stack([p.mahalanobis(F, A) / A.shape[1] for p in prims], 1)
+    return S[np.arange(len(z)), z]
+
+
+def _held_out_own_scores(seqs: Sequence[Any], lags: tuple[int, ...], names: Sequence[str],
+                         per_episode_offsets: bool, F: Sequence[np.ndarray],
+                         z: Sequence[np.ndarray]) -> list[np.ndarray] | None:
+    """Own scores of every episode under primitives fitted without its fold (episode ``i`` in
+    fold ``i mod NOVELTY_FOLDS``); ``None`` when a fold's complement lacks a label or steps.
+
+    In-sample residuals understate those of a new demonstration where the fit extrapolates (the
+    guarded move's few contact steps): thresholds from them flag held-out contact as novel."""
+    if len(seqs) < NOVELTY_FOLDS:
+        return None
+    out: list[np.ndarray | None] = [None] * len(seqs)
+    for f in range(NOVELTY_FOLDS):
+        rest = [sq for i, sq in enumerate(seqs) if i % NOVELTY_FOLDS != f]
+        if set(_label_names(rest)) != set(names):
+            return None
+        try:
+            prims = _per_label_fit(rest, lags, names, per_episode_offsets)[0]
+        except ValueError:  # a label with too few steps in the complement
+            return None
+        for i in range(f, len(seqs), NOVELTY_FOLDS):
+            out[i] = _own_scores(prims, F[i], seqs[i].actions, z[i])
+    return [o for o in out if o is not None]
 
 
 def _majority_labels(pred: Sequence[np.ndarray], seqs: Sequence[Any], k: int) -> list[str]:
