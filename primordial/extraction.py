@@ -11,8 +11,14 @@ Pipeline (symbols as in :mod:`primordial.data` and :mod:`primordial.segmentation
    come from the data; the evidence is in ``diagnostics_``.
 3. Refit each primitive on its steps by TLS through :func:`calibration.factorization.factorize`
    (:func:`primordial.primitive.fit_primitive`), in input units.
-4. Novelty thresholds ``τ_k`` from the window-averaged training scores, and the observation-only
-   gate (:class:`primordial.gate.ObservationGate`) on the training labels.
+4. Novelty thresholds ``τ_k`` from the window-averaged training scores, the novelty penalty
+   calibrated on them, and the observation-only gate (:class:`primordial.gate.ObservationGate`)
+   on the training labels.
+
+Supervised: ``fit(observations, actions, labels)`` with the operator's label of every step
+(``[z_i (T_i,)]``, int or str; ``-1`` / ``""`` = unlabelled, left out) replaces step 2 by the
+labels: one primitive per label value, fitted on every step carrying it (no outlier trimming),
+named after it (``Primitive.name``); steps 3-4 are the same.
 """
 
 from __future__ import annotations
@@ -78,16 +84,25 @@ class SkillExtractor:
         self.novelty_quantile = novelty_quantile
         self.max_iter = max_iter
 
-    def fit(self, observations: Any, actions: Any = None) -> SkillExtractor:
+    def fit(self, observations: Any, actions: Any = None,
+            labels: Sequence[Any] | None = None) -> SkillExtractor:
         """Fit on lists of ``(T_i, d_s)`` / ``(T_i, d_a)`` arrays (or dicts of arrays), or on
-        recorded episodes (objects with ``.actions`` and ``.sensors``/``.observations``)."""
+        recorded episodes (objects with ``.actions`` and ``.sensors``/``.observations``).
+
+        ``labels``: ``None`` (unsupervised: the primitives and their switches from the data), or
+        one ``(T_i,)`` array per sequence, ints or strings (e.g. the recorded
+        ``infos["label"]``): one primitive per label value, ints in ascending order, strings in
+        first-seen order, ``p.name`` = ``str(value)``; steps labelled ``-1`` or ``""`` are left
+        out of the fits, thresholds and gate (``labels_`` is ``-1`` there).
+        """
         t0 = time.perf_counter()
         lags = normalize_lags(self.lags)
         S_list, A_list, keys, dims = as_demonstrations(observations, actions, self.obs_keys)
         d_s, d_a = S_list[0].shape[1], A_list[0].shape[1]
         d_f = d_s * len(lags)
         n_total = sum(S.shape[0] for S in S_list)
-        if n_total < 3 * (d_f + d_a):
+        given = None if labels is None else _check_labels(labels, S_list)
+        if given is None and n_total < 3 * (d_f + d_a):
             raise PrimordialError(
                 f"{n_total} steps are too few for {d_f} features and {d_a} actions; record at "
                 f"least {3 * (d_f + d_a)} (better: tens of steps per parameter)."
@@ -107,33 +122,46 @@ class SkillExtractor:
             penalty = float(self.switch_penalty)
             if not np.isfinite(penalty) or penalty < 0:
                 raise PrimordialError(f"switch_penalty={self.switch_penalty!r}: use >= 0 or 'bic'.")
-        scale = np.concatenate([f_scale, a_scale])
-        Xts = [np.concatenate([np.concatenate([F, A], 1) / scale, np.ones((F.shape[0], 1))], 1)
-               for F, A in zip(F_list, A_list, strict=True)]
-        labels, _, inliers, seg_diag = segment(Xts, d_f, window, penalty, self.max_iter)
-        k = max(int(z.max()) for z in labels) + 1
+        if given is None:
+            scale = np.concatenate([f_scale, a_scale])
+            Xts = [np.concatenate([np.concatenate([F, A], 1) / scale,
+                                   np.ones((F.shape[0], 1))], 1)
+                   for F, A in zip(F_list, A_list, strict=True)]
+            z_list, _, inliers, seg_diag = segment(Xts, d_f, window, penalty, self.max_iter)
+            names: list[str | None] = [None] * (max(int(z.max()) for z in z_list) + 1)
+        else:
+            z_list, names = given
+            inliers = [z >= 0 for z in z_list]
+            seg_diag = {"supervised": True, "labels": names,
+                        "unlabelled_steps": int(sum(int((z < 0).sum()) for z in z_list))}
+        k = len(names)
         Fc, Ac = np.concatenate(F_list), np.concatenate(A_list)
-        zc = np.where(np.concatenate(inliers), np.concatenate(labels), -1)
+        zc = np.where(np.concatenate(inliers), np.concatenate(z_list), -1)
         layout = {"lags": lags, "obs_keys": keys, "obs_dims": dims, "d_s": d_s}
         prims = [fit_primitive(Fc[zc == c], Ac[zc == c], f_scale, a_scale, **layout)
                  for c in range(k)]
+        for p, name in zip(prims, names, strict=True):
+            p.name = name
         # Outlier steps (kept out of the fits) are clipped so a switch step does not set τ.
         cap = float(chi2.ppf(1 - OUTLIER_ALPHA, d_a)) / d_a
+        pieces = [(F[a:b], A[a:b], z[a:b]) for F, A, z in zip(F_list, A_list, z_list, strict=True)
+                  for a, b in _labelled_runs(z)]
         own = [np.minimum(cap, np.take_along_axis(
             np.stack([p.mahalanobis(F, A) / d_a for p in prims], 1), z[:, None], 1)[:, 0])
-            for F, A, z in zip(F_list, A_list, labels, strict=True)]
-        tau = novelty_thresholds(own, labels, k, window, self.novelty_quantile)
+            for F, A, z in pieces]
+        zp = [z for _, _, z in pieces]
+        tau = novelty_thresholds(own, zp, k, window, self.novelty_quantile)
         nov_pen, nov_evidence = calibrate_novelty_penalty(
-            [o / tau[z] for o, z in zip(own, labels, strict=True)], penalty / d_a)
-        gate = ObservationGate.fit(F_list, labels, k, f_scale) if k > 1 else None
-        names = (list(keys) if keys is not None else None)
+            [o / tau[z] for o, z in zip(own, zp, strict=True)], penalty / d_a)
+        gate = ObservationGate.fit([F for F, _, _ in pieces], zp, k, f_scale) if k > 1 else None
         self.library_ = PrimitiveLibrary(
-            prims, obs_keys=names, obs_dims=dims, lags=lags, feature_scale=f_scale,
-            action_scale=a_scale, thresholds=tau, switch_penalty=penalty, window=window,
-            novelty_penalty=nov_pen,
-            gate_model=gate, metadata={"n_steps": n_total, "n_sequences": len(S_list)},
+            prims, obs_keys=None if keys is None else list(keys), obs_dims=dims, lags=lags,
+            feature_scale=f_scale, action_scale=a_scale, thresholds=tau, switch_penalty=penalty,
+            window=window, novelty_penalty=nov_pen, gate_model=gate,
+            metadata={"n_steps": n_total, "n_sequences": len(S_list),
+                      "supervised": given is not None},
         )
-        self.labels_ = labels
+        self.labels_ = z_list
         self.diagnostics_ = {
             "n_primitives": k,
             "channel_scale": {"observations": s_scale, "actions": a_scale},
@@ -144,8 +172,8 @@ class SkillExtractor:
             "primitives": [{"rank": p.rank_, "singular_values": p.singular_values_,
                             "gap": p.gap_, "residual_rms": p.residual_rms_,
                             "n_samples": p.n_samples_, "noise_std": p.noise_std_,
-                            "novelty_threshold": float(t)} for p, t in zip(prims, tau,
-                                                                           strict=True)],
+                            "novelty_threshold": float(t), "name": p.name}
+                           for p, t in zip(prims, tau, strict=True)],
             "fit_seconds": time.perf_counter() - t0,
         }
         return self
@@ -159,3 +187,66 @@ class SkillExtractor:
         self._check()
         seg = self.library_.recognize(observations, actions)
         return [s.labels for s in seg] if isinstance(seg, list) else seg.labels
+
+
+def _labelled_runs(z: np.ndarray) -> list[tuple[int, int]]:
+    """``[(start, stop)]`` of the maximal stretches of labelled (``>= 0``) steps of ``z (T,)``."""
+    ok = np.r_[False, z >= 0, False]
+    edges = np.flatnonzero(ok[1:] != ok[:-1])
+    return [(int(a), int(b)) for a, b in zip(edges[0::2], edges[1::2], strict=True)]
+
+
+def _check_labels(labels: Sequence[Any], S_list: Sequence[np.ndarray]
+                  ) -> tuple[list[np.ndarray], list[str | None]]:
+    """``([z_i (T_i,)] ints, -1 = unlabelled; names)`` from the given per-step labels."""
+    if isinstance(labels, np.ndarray) and labels.ndim == 1 and len(S_list) == 1:
+        labels = [labels]
+    if isinstance(labels, (str, bytes)) or len(labels) != len(S_list):
+        raise PrimordialError(
+            f"labels: give one (T_i,) label array per sequence ({len(S_list)} sequences), "
+            "or labels=None for the unsupervised fit."
+        )
+    arrays = []
+    for i, (lab, S) in enumerate(zip(labels, S_list, strict=True)):
+        a = np.asarray(lab)
+        if a.shape != (S.shape[0],):
+            raise PrimordialError(
+                f"labels[{i}] has shape {a.shape}; sequence {i} has {S.shape[0]} steps: give "
+                "one label per step."
+            )
+        if a.dtype.kind == "O" and all(isinstance(v, str) for v in a):
+            a = a.astype(str)
+        if a.dtype.kind not in "iuU":
+            raise PrimordialError(
+                f"labels[{i}] has dtype {a.dtype}; labels are ints (-1 = unlabelled) or strings "
+                "('' = unlabelled)."
+            )
+        arrays.append(a)
+    kinds = {"U" if a.dtype.kind == "U" else "i" for a in arrays if a.size}
+    if len(kinds) > 1:
+        raise PrimordialError("labels mix ints and strings; use one kind for every sequence.")
+    if kinds == {"U"}:
+        flat = [str(v) for a in arrays for v in a.tolist() if str(v) != ""]
+        values: list[Any] = list(dict.fromkeys(flat))
+        missing: Any = ""
+    else:
+        flat_i = np.concatenate([a.astype(np.int64) for a in arrays])
+        if np.any(flat_i < -1):
+            raise PrimordialError("int labels are >= 0, or -1 for an unlabelled step.")
+        values = sorted(set(flat_i[flat_i >= 0].tolist()))
+        missing = -1
+    if not values:
+        raise PrimordialError("every step is unlabelled; give labels or use labels=None.")
+    index = {v: c for c, v in enumerate(values)}
+    z_list = [np.array([index.get(v, -1) if v != missing else -1 for v in
+                        (a.tolist() if kinds == {"U"} else a.astype(np.int64).tolist())],
+                       dtype=int) for a in arrays]
+    counts = np.bincount(np.concatenate(z_list)[np.concatenate(z_list) >= 0],
+                         minlength=len(values))
+    few = [str(v) for v, n in zip(values, counts, strict=True) if n < 3]
+    if few:
+        raise PrimordialError(
+            f"labels {few} mark fewer than 3 steps; a primitive needs at least 3 (better: tens "
+            "per parameter): relabel those steps or mark them unlabelled."
+        )
+    return z_list, [str(v) for v in values]

@@ -164,6 +164,8 @@ class Primitive:
         excited (input units); ``K_`` is determined only on them.
     rank_, singular_values_ ``(p,)`` (scaled, centred ``[φ, a]``), gap_ ``σ_r/σ_(r+1)``,
     n_samples_, noise_std_ (per scaled channel, from the discarded singular values).
+    name: the label the primitive was fitted on (``SkillExtractor.fit(..., labels=...)``), or
+        ``None`` (unsupervised).
     """
 
     def __init__(
@@ -182,7 +184,9 @@ class Primitive:
         gap: float = float("nan"),
         n_samples: int = 0,
         noise_std: float = float("nan"),
+        name: str | None = None,
     ) -> None:
+        self.name = None if name is None else str(name)
         self.K_ = np.array(K, dtype=np.float64)
         self.b_ = np.array(b, dtype=np.float64).reshape(-1)
         self.residual_cov_ = np.array(residual_cov, dtype=np.float64)
@@ -227,8 +231,9 @@ class Primitive:
         return np.sqrt(np.diag(self.residual_cov_))
 
     def __repr__(self) -> str:
-        return (f"Primitive(d_a={self.d_a}, d_f={self.d_f}, rank={self.rank_}, lags={self.lags}, "
-                f"n_samples={self.n_samples_})")
+        label = "" if self.name is None else f"{self.name!r}, "
+        return (f"Primitive({label}d_a={self.d_a}, d_f={self.d_f}, rank={self.rank_}, "
+                f"lags={self.lags}, n_samples={self.n_samples_})")
 
     # -- features ---------------------------------------------------------------------------
     def features(self, observations: Any) -> np.ndarray:
@@ -313,6 +318,7 @@ class Primitive:
             "gap": self.gap_ if np.isfinite(self.gap_) else None,
             "n_samples": self.n_samples_,
             "noise_std": self.noise_std_ if np.isfinite(self.noise_std_) else None,
+            "name": self.name,
         }
 
     @classmethod
@@ -326,4 +332,5 @@ class Primitive:
             rank=d["rank"], singular_values=d["singular_values"], gap=num(d["gap"]),
             n_samples=d["n_samples"],
             noise_std=float("nan") if d.get("noise_std") is None else d["noise_std"],
+            name=d.get("name"),
         )

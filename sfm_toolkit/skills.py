@@ -166,74 +166,20 @@ def estimate_delay(seqs: Sequence[Any], max_delay: int = 8) -> tuple[int, dict[i
     return min(table, key=table.__getitem__), table
 
 
-def library_from_labels(seqs: Sequence[Any], lags: Sequence[int] = (0,),
-                        per_episode_offsets: bool = False) -> Any:
+def library_from_labels(seqs: Sequence[Any], lags: Sequence[int] = (0,)) -> Any:
     """A ``PrimitiveLibrary`` with one TLS primitive per recorded label (first-seen order),
-    its novelty thresholds and observation gate: supervised extraction from labelled episodes.
-    The label of each primitive is in ``metadata["primitive_labels"]``.
+    its novelty thresholds and penalty and observation gate: supervised extraction from
+    labelled episodes (``SkillExtractor.fit(seqs, labels=...)``; steps without a label are left
+    out). The label of each primitive is its ``name`` and in ``metadata["primitive_labels"]``."""
+    from primordial import SkillExtractor
 
-    ``per_episode_offsets``: fit each ``K`` with one offset per episode (fixed effects, see
-    :func:`_fixed_effects_fit`), for operators whose offset changes from episode to episode
-    (a damping operator re-tares on each episode's first reading: ``b_i = offset - K z_tare,i``,
-    :mod:`sfm_toolkit.puma_skills`); the library keeps the pooled offset."""
-    from primordial import ObservationGate, PrimitiveLibrary
-    from primordial.recognition import novelty_thresholds
-    from primordial.segmentation import default_window
-
-    names = _label_names(seqs)
-    if not names:
+    if not _label_names(seqs):
         raise SkillsError("the episodes carry no labels; use the unsupervised extractor.")
-    prims, F, f_scale, a_scale = _per_label_fit(seqs, tuple(lags), names,
-                                                per_episode_offsets)
-    idx = {n: k for k, n in enumerate(names)}
-    z = [np.array([idx.get(str(v), 0) for v in sq.labels]) for sq in seqs]
-    own = _held_out_own_scores(seqs, tuple(lags), names, per_episode_offsets, F, z)
-    if own is None:  # too few episodes to hold any out: in-sample scores
-        own = [_own_scores(prims, f, sq.actions, zi) for f, sq, zi in zip(F, seqs, z, strict=True)]
-    window = default_window(F[0].shape[1])
-    n_total = sum(len(sq.actions) for sq in seqs)
-    return PrimitiveLibrary(
-        prims, obs_keys=prims[0].obs_keys, obs_dims=prims[0].obs_dims, lags=tuple(lags),
-        feature_scale=f_scale, action_scale=a_scale,
-        thresholds=novelty_thresholds(own, z, len(prims), window), window=window,
-        switch_penalty=float(np.log(n_total)),
-        gate_model=ObservationGate.fit(F, z, len(prims), f_scale) if len(prims) > 1 else None,
-        metadata={PRIMITIVE_LABELS: names, "n_steps": n_total, "n_sequences": len(seqs)})
-
-
-#: Episode folds for the novelty thresholds: each episode is scored by primitives fitted on the
-#: other folds, so that ``τ`` describes how well *unseen* demonstrations are explained.
-NOVELTY_FOLDS = 4
-
-
-def _own_scores(prims: Sequence[Any], F: np.ndarray, A: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """``s_(t, z_t) (T,)``: each step's normalised score under its own label's primitive."""
-    S = np.stack([p.mahalanobis(F, A) / A.shape[1] for p in prims], 1)
-    return S[np.arange(len(z)), z]
-
-
-def _held_out_own_scores(seqs: Sequence[Any], lags: tuple[int, ...], names: Sequence[str],
-                         per_episode_offsets: bool, F: Sequence[np.ndarray],
-                         z: Sequence[np.ndarray]) -> list[np.ndarray] | None:
-    """Own scores of every episode under primitives fitted without its fold (episode ``i`` in
-    fold ``i mod NOVELTY_FOLDS``); ``None`` when a fold's complement lacks a label or steps.
-
-    In-sample residuals understate those of a new demonstration where the fit extrapolates (the
-    guarded move's few contact steps): thresholds from them flag held-out contact as novel."""
-    if len(seqs) < NOVELTY_FOLDS:
-        return None
-    out: list[np.ndarray | None] = [None] * len(seqs)
-    for f in range(NOVELTY_FOLDS):
-        rest = [sq for i, sq in enumerate(seqs) if i % NOVELTY_FOLDS != f]
-        if set(_label_names(rest)) != set(names):
-            return None
-        try:
-            prims = _per_label_fit(rest, lags, names, per_episode_offsets)[0]
-        except ValueError:  # a label with too few steps in the complement
-            return None
-        for i in range(f, len(seqs), NOVELTY_FOLDS):
-            out[i] = _own_scores(prims, F[i], seqs[i].actions, z[i])
-    return [o for o in out if o is not None]
+    ext = SkillExtractor(obs_keys=list(seqs[0].sensor_keys), lags=list(lags)).fit(
+        seqs, labels=[np.asarray(sq.labels, dtype=str) for sq in seqs])
+    lib = ext.library_
+    lib.metadata[PRIMITIVE_LABELS] = [p.name for p in lib]
+    return lib
 
 
 def _majority_labels(pred: Sequence[np.ndarray], seqs: Sequence[Any], k: int) -> list[str]:

@@ -304,3 +304,52 @@ def test_few_demonstrations_keep_the_steps_that_excite_the_controller(seed):
     assert lib[0].rank_ == ref.rank_ == 6
     err = excited_error(lib[0].K_, K, E.T)
     assert err < 0.05 and np.isclose(err, excited_error(ref.K_, K, E.T), rtol=1e-6)
+
+
+def test_supervised_fit_one_named_primitive_per_label(switching):
+    S, A, z = switching.S, switching.A, switching.z
+    names = np.array(["reach", "press", "lift"])
+    text = [names[zi].astype(object) for zi in z]
+    text[0][:50] = ""  # unlabelled steps are left out
+    ext = SkillExtractor().fit(S, A, labels=text)
+    lib = ext.library_
+    # first-seen order of the strings, each primitive named after its label
+    first = list(dict.fromkeys(names[np.concatenate(z)].tolist()))
+    assert [p.name for p in lib] == first
+    assert [int(np.sum(np.concatenate(text) == n)) for n in first] == [p.n_samples_ for p in lib]
+    assert np.all(ext.labels_[0][:50] == -1)
+    for p in lib:
+        j = int(np.flatnonzero(names == p.name)[0])
+        assert excited_error(p.K_, switching.truth.K[j], np.eye(8)) < 0.02
+    # the same kind of library as the unsupervised fit: thresholds, calibrated penalty, gate
+    assert lib.gate_model is not None and lib.thresholds.shape == (3,)
+    evidence = ext.diagnostics_["novelty_penalty"]["evidence"]
+    assert lib.novelty_penalty == evidence[-1][0] and evidence[-1][1] <= 0.002
+    _, acc = match_labels(lib.recognize(*switching.held_out[:2]).best, switching.held_out[2])
+    assert acc > 0.99
+    # int labels: ascending order, so labels 0..K-1 come back as given; -1 = unlabelled
+    zi = [v.copy() for v in z]
+    zi[1][:10] = -1
+    ext_i = SkillExtractor().fit(S, A, labels=zi)
+    assert [p.name for p in ext_i.library_] == ["0", "1", "2"]
+    assert all(np.array_equal(a, b) for a, b in zip(ext_i.labels_, zi, strict=True))
+
+
+@pytest.mark.parametrize("labels, message", [
+    ([np.zeros(10, dtype=int)], "one .* label array per sequence"),
+    ("abc", "one .* label array per sequence"),
+    (None, "shape"),  # replaced below by a wrong-length array
+    ([np.full(2000, 0.5)] * 3, "dtype float64"),
+    ([np.full(2000, -1)] * 3, "every step is unlabelled"),
+    ([np.r_[np.zeros(1998, int), 1, 1]] * 3 , None),  # 6 steps of label 1: fine
+    ([np.r_[np.zeros(1999, int), 1], np.zeros(2000, int), np.zeros(2000, int)], "fewer than 3"),
+    ([np.zeros(2000, int), np.array(["a"] * 2000), np.zeros(2000, int)], "mix ints and strings"),
+])
+def test_bad_labels_are_refused_with_a_remedy(switching, labels, message):
+    if labels is None:
+        labels = [np.zeros(1999, dtype=int)] * 3
+    if message is None:
+        assert len(SkillExtractor().fit(switching.S, switching.A, labels=labels).library_) == 2
+        return
+    with pytest.raises(PrimordialError, match=message):
+        SkillExtractor().fit(switching.S, switching.A, labels=labels)
