@@ -3,16 +3,20 @@
 File format (JSON, UTF-8)::
 
     {
-      "format": "sfm-toolkit/primitives", "version": 1,
+      "format": "sfm-toolkit/primitives", "version": 2,
       "obs_keys": ["gauges", ...] | null,  "obs_dims": [6, ...] | null,   # dict flattening
       "d_s": 8, "d_a": 6, "lags": [0],                                    # φ = [s_(t-l)]
       "feature_scale": [...], "action_scale": [...],                      # σ_φ (d_f,), σ_a (d_a,)
       "thresholds": [...], "switch_penalty": 8.7, "window": 27,           # recognition
-      "novelty_penalty": 1.45,
-      "primitives": [{"K": ..., "b": ..., "residual_cov": ..., ...}, ...],
+      "novelty_penalty": 1.45,                                            # λ_n
+      "primitives": [{"K": ..., "b": ..., "residual_cov": ..., "name": "press" | null, ...}],
       "gate": {"means": ..., "covs": ..., "log_prior": ..., "stay": ..., "scale": ...} | null,
       "metadata": {...}
     }
+
+Versions: 2 added ``novelty_penalty`` (required) and each primitive's ``name``. Version 1 files
+load with ``novelty_penalty`` (if absent) defaulting to ``switch_penalty / d_a`` (the novelty DP's
+penalty before it was calibrated) and unnamed primitives; other versions are refused.
 """
 
 from __future__ import annotations
@@ -33,7 +37,9 @@ from primordial.recognition import Segmentation, recognize_features
 __all__ = ["PrimitiveLibrary", "FORMAT", "VERSION"]
 
 FORMAT = "sfm-toolkit/primitives"
-VERSION = 1
+VERSION = 2
+#: Versions :meth:`PrimitiveLibrary.from_dict` reads (older ones with their documented defaults).
+READABLE_VERSIONS = (1, 2)
 
 
 def _jsonable(obj: Any) -> Any:
@@ -255,13 +261,21 @@ class PrimitiveLibrary:
                 f"{source} has format {data.get('format')!r}, not {FORMAT!r}: it is not a "
                 "primitives file (a calibration file is loaded with calibration.Calibration.load)."
             )
-        if data.get("version") != VERSION:
+        version = data.get("version")
+        if isinstance(version, bool) or version not in READABLE_VERSIONS:
+            newer = isinstance(version, int) and not isinstance(version, bool) and \
+                version > VERSION
             raise PrimitiveFileError(
-                f"{source} is version {data.get('version')!r}; this toolkit reads version "
-                f"{VERSION}. Re-extract the primitives with this version (SkillExtractor().fit)."
+                f"{source} is version {version!r}; this toolkit reads versions "
+                f"{', '.join(map(str, READABLE_VERSIONS))}. "
+                + ("It was written by a newer sfm-toolkit: update this one, or "
+                   if newer else "")
+                + "re-extract the primitives with this version (SkillExtractor().fit) and save."
             )
         need = ["obs_keys", "obs_dims", "d_s", "d_a", "lags", "feature_scale", "action_scale",
-                "thresholds", "switch_penalty", "window", "novelty_penalty", "primitives", "gate"]
+                "thresholds", "switch_penalty", "window", "primitives", "gate"]
+        if version >= 2:
+            need.append("novelty_penalty")
         missing = [k for k in need if k not in data]
         if missing:
             raise PrimitiveFileError(f"{source} lacks {missing}: the file is incomplete; "
@@ -276,7 +290,7 @@ class PrimitiveLibrary:
             lib = cls(prims, obs_keys=keys, obs_dims=data["obs_dims"], lags=data["lags"],
                       feature_scale=data["feature_scale"], action_scale=data["action_scale"],
                       thresholds=data["thresholds"], switch_penalty=data["switch_penalty"],
-                      window=data["window"], novelty_penalty=data["novelty_penalty"],
+                      window=data["window"], novelty_penalty=data.get("novelty_penalty"),
                       gate_model=gate, metadata=data.get("metadata"))
         except (KeyError, TypeError, ValueError, np.linalg.LinAlgError) as exc:
             raise PrimitiveFileError(

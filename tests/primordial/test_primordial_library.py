@@ -21,7 +21,7 @@ def test_save_load_round_trip_gives_identical_predictions(switching, tmp_path):
     lib = switching.lib
     path = lib.save(tmp_path / "skills.json")
     data = json.loads(path.read_text())
-    assert data["format"] == "sfm-toolkit/primitives" and data["version"] == 1
+    assert data["format"] == "sfm-toolkit/primitives" and data["version"] == 2
     back = PrimitiveLibrary.load(path)
     assert len(back) == len(lib) and back.lags == lib.lags
     S, A, _ = switching.novel
@@ -32,6 +32,32 @@ def test_save_load_round_trip_gives_identical_predictions(switching, tmp_path):
     assert np.array_equal(s1.labels, s2.labels) and np.array_equal(s1.scores, s2.scores)
     assert np.array_equal(lib.gate(S), back.gate(S))
     assert back.to_dict() == lib.to_dict()
+
+
+def test_version_1_files_load_with_the_documented_defaults(switching, tmp_path):
+    lib = switching.lib
+    old = {**lib.to_dict(), "version": 1}
+    old["primitives"] = [{k: v for k, v in p.items() if k != "name"} for p in old["primitives"]]
+    # written before novelty_penalty was stored: the novelty DP's penalty was lambda / d_a
+    back = PrimitiveLibrary.load(_write(tmp_path, {k: v for k, v in old.items()
+                                                   if k != "novelty_penalty"}, "v1.json"))
+    assert back.novelty_penalty == lib.switch_penalty / lib.d_a
+    assert all(p.name is None for p in back)
+    assert np.array_equal(back.thresholds, lib.thresholds) and len(back) == len(lib)
+    # version 1 files that already carried it keep their value
+    back = PrimitiveLibrary.load(_write(tmp_path, old, "v1b.json"))
+    assert back.novelty_penalty == lib.novelty_penalty
+    # re-saving writes version 2
+    assert json.loads(back.save(tmp_path / "v2.json").read_text())["version"] == 2
+
+
+def test_primitive_names_round_trip(switching, tmp_path):
+    text = [np.array(["reach", "press", "lift"])[z] for z in switching.z]
+    lib = SkillExtractor().fit(switching.S, switching.A, labels=text).library_
+    back = PrimitiveLibrary.load(lib.save(tmp_path / "named.json"))
+    assert [p.name for p in back] == [p.name for p in lib] and lib[0].name is not None
+    assert back.to_dict() == lib.to_dict()
+    assert repr(back[0]).startswith(f"Primitive({lib[0].name!r}")
 
 
 def _write(tmp_path, data, name="bad.json"):
@@ -46,8 +72,15 @@ def test_bad_files_are_rejected_with_a_remedy(switching, tmp_path):
         PrimitiveLibrary.load(tmp_path / "missing.json")
     with pytest.raises(PrimitiveFileError, match="not valid JSON.*re-save"):
         PrimitiveLibrary.load(_write(tmp_path, json.dumps(good)[:-40]))
-    with pytest.raises(PrimitiveFileError, match="version 2.*reads version 1"):
-        PrimitiveLibrary.load(_write(tmp_path, {**good, "version": 2}))
+    with pytest.raises(PrimitiveFileError, match="version 3; .*reads versions 1, 2.*newer "
+                       "sfm-toolkit: update this one.*re-extract"):
+        PrimitiveLibrary.load(_write(tmp_path, {**good, "version": 3}))
+    for bad_version in ("2", None, 0, True):
+        with pytest.raises(PrimitiveFileError, match=f"version {bad_version!r}; .*re-extract"):
+            PrimitiveLibrary.load(_write(tmp_path, {**good, "version": bad_version}))
+    with pytest.raises(PrimitiveFileError, match="lacks.*novelty_penalty"):
+        PrimitiveLibrary.load(_write(tmp_path, {k: v for k, v in good.items()
+                                                if k != "novelty_penalty"}))
     with pytest.raises(PrimitiveFileError, match="not a primitives file"):
         PrimitiveLibrary.load(_write(tmp_path, {**good, "format": "sfm-toolkit/calibration"}))
     with pytest.raises(PrimitiveFileError, match="lacks.*thresholds"):
