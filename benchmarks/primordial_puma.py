@@ -54,6 +54,7 @@ from demos.puma_primitives import (
     record_demonstrations,
 )
 from sfm_envs.operators import make_operator
+from sfm_toolkit.episode_offsets import library_with_per_episode_offsets
 from sfm_toolkit.skills import (
     MatingOperator,
     TaredPolicy,
@@ -160,7 +161,8 @@ def extraction_curve(ids: dict[str, str], data: Path, controllers: dict[str, Any
             + ", ".join(f"{d}: {v:.4f}" for d, v in table.items()))
         say(f"{'episodes':>8} {'seconds':>8} | {'K err (excited)':>15} {'dim':>3} "
             f"{'K err (proj)':>12} {'pred err':>8} {'vs recorded':>11} {'floor':>6} | "
-            f"unsupervised: {'n prim':>6} {'K err':>6} {'pred':>6} | OLS: {'K err':>6} {'pred':>6}")
+            f"unsupervised: {'n prim':>6} {'K err':>6} {'pred':>6} | OLS: {'K err':>6} {'pred':>6}"
+            f" | per-episode b: {'K err':>6} {'pred':>6}")
         rows = []
         for n in counts:
             seqs = train[:n]
@@ -175,18 +177,24 @@ def extraction_curve(ids: dict[str, str], data: Path, controllers: dict[str, Any
             except ValueError as exc:  # too few steps for the unsupervised segmentation
                 eu, n_prim = {"K_weighted": float("nan"), "pred": float("nan")}, f"- ({exc})"[:6]
             eo = errors(ols(seqs, delay), controllers[task], test, controllers)
+            ef = errors(library_with_per_episode_offsets(seqs, [delay])[0],
+                        controllers[task], test, controllers)
             rows.append({"episodes": n, "seconds": seconds, **e,
-                         "unsupervised": {"n_primitives": n_prim, **eu}, "ols": eo})
+                         "unsupervised": {"n_primitives": n_prim, **eu}, "ols": eo,
+                         "per_episode_offsets": ef})
             say(f"{n:>8} {seconds:>8.1f} | {100 * e['K_weighted']:>14.1f}% {e['dim']:>3} "
                 f"{100 * e['K_proj']:>11.1f}% {100 * e['pred']:>7.1f}% "
                 f"{100 * e['pred_recorded']:>10.1f}% {100 * e['floor']:>5.1f}% | "
                 f"{n_prim!s:>19} {100 * eu['K_weighted']:>5.1f}% {100 * eu['pred']:>5.1f}% | "
-                f"{100 * eo['K_weighted']:>10.1f}% {100 * eo['pred']:>5.1f}%")
+                f"{100 * eo['K_weighted']:>10.1f}% {100 * eo['pred']:>5.1f}% | "
+                f"{100 * ef['K_weighted']:>21.1f}% {100 * ef['pred']:>5.1f}%")
         # the spread at about 60 s: disjoint sets of demonstrations of that length
         k60 = max(1, len(first_n_seconds(train, 60.0)))
         sets = [train[i:i + k60] for i in range(0, len(train) - k60 + 1, k60)]
         spread = [errors(library_from_labels(q, [delay])[0], controllers[task], test,
                          controllers) for q in sets]
+        spread_fe = [errors(library_with_per_episode_offsets(q, [delay])[0],
+                            controllers[task], test, controllers) for q in sets]
         e60 = errors(library_from_labels(train[:k60], [delay])[0], controllers[task], test,
                      controllers)
         say("at about 60 s, per excited direction (rms reading along it, counts; unweighted "
@@ -195,12 +203,18 @@ def extraction_curve(ids: dict[str, str], data: Path, controllers: dict[str, Any
                                                            strict=True)))
         say(f"disjoint sets of {k60} demonstrations (about 60 s): K err (excited) "
             + ", ".join(f"{100 * e['K_weighted']:.1f}" for e in spread) + " %; pred err "
-            + ", ".join(f"{100 * e['pred']:.1f}" for e in spread) + " %")
-        hit = [r["seconds"] for r in rows if r["K_weighted"] <= 0.05 and r["pred"] <= 0.05]
-        say("target (K err and pred err within 5 % from <= 60 s): "
-            + (f"first met at {hit[0]:.0f} s" if hit else "not met in the range measured")
-            + (" -> MET" if hit and hit[0] <= 60 else " -> NOT MET"))
-        out[task] = {"delay": delay, "delay_table": table, "rows": rows, "spread_60s": spread}
+            + ", ".join(f"{100 * e['pred']:.1f}" for e in spread) + " %; with per-episode "
+            "offsets K err " + ", ".join(f"{100 * e['K_weighted']:.1f}" for e in spread_fe)
+            + " %, pred err " + ", ".join(f"{100 * e['pred']:.1f}" for e in spread_fe) + " %")
+        for label, get in (("", lambda r: r), (" (per-episode offsets)",
+                                               lambda r: r["per_episode_offsets"])):
+            hit = [r["seconds"] for r in rows
+                   if get(r)["K_weighted"] <= 0.05 and get(r)["pred"] <= 0.05]
+            say(f"target{label} (K err and pred err within 5 % from <= 60 s): "
+                + (f"first met at {hit[0]:.0f} s" if hit else "not met in the range measured")
+                + (" -> MET" if hit and hit[0] <= 60 else " -> NOT MET"))
+        out[task] = {"delay": delay, "delay_table": table, "rows": rows, "spread_60s": spread,
+                     "spread_60s_per_episode_offsets": spread_fe}
     return out
 
 
@@ -305,6 +319,12 @@ def recognition_section(ids: dict[str, str], data: Path, seconds: float, delay: 
     nov = lib.recognize  # without the novelty test
     p_nonov = np.concatenate([np.array(["guarded_move", "accommodate"])[
         nov({"gauges": sq.sensors}, sq.actions, novelty=False).labels] for sq in test])
+    # the switch penalty alone, without the training label process (transitions, first label)
+    p_plain = np.concatenate([np.array(["guarded_move", "accommodate", "novel"])[
+        nov({"gauges": sq.sensors}, sq.actions, temporal=False).labels] for sq in test])
+    p_plain0 = np.concatenate([np.array(["guarded_move", "accommodate"])[
+        nov({"gauges": sq.sensors}, sq.actions, novelty=False, temporal=False).labels]
+        for sq in test])
     gate = np.concatenate([np.array(["guarded_move", "accommodate"])[
         lib.gate({"gauges": sq.sensors})] for sq in test])
     em = em_agreement(seqs, test, delay, t, differ)
@@ -313,7 +333,12 @@ def recognition_section(ids: dict[str, str], data: Path, seconds: float, delay: 
            "distinguishable_fraction": float(np.mean(differ)),
            "agreement_no_novelty": float(np.mean(t == p_nonov)),
            "agreement_no_novelty_distinguishable": float(np.mean((t == p_nonov)[differ])),
-           "gate_agreement": float(np.mean(t == gate)), "novel": float(np.mean(p == "novel"))}
+           "gate_agreement": float(np.mean(t == gate)), "novel": float(np.mean(p == "novel")),
+           "switch_penalty_only": float(np.mean(t == p_plain)),
+           "switch_penalty_only_distinguishable": float(np.mean((t == p_plain)[differ])),
+           "switch_penalty_only_no_novelty": float(np.mean(t == p_plain0)),
+           "switch_penalty_only_no_novelty_distinguishable": float(
+               np.mean((t == p_plain0)[differ]))}
     say("\nrecognition of held-out matings (labelled library):")
     say(rec.summary())
     say(f"  agreement {100 * out['agreement']:.1f} % of all steps, "
@@ -323,6 +348,15 @@ def recognition_section(ids: dict[str, str], data: Path, seconds: float, delay: 
         f"{100 * out['agreement_no_novelty']:.1f} % / "
         f"{100 * out['agreement_no_novelty_distinguishable']:.1f} %; the gate (observations "
         f"only) {100 * out['gate_agreement']:.1f} %")
+    say(f"  without the training label process (switch penalty only): "
+        f"{100 * out['switch_penalty_only']:.1f} % / "
+        f"{100 * out['switch_penalty_only_distinguishable']:.1f} %, without novelty "
+        f"{100 * out['switch_penalty_only_no_novelty']:.1f} % / "
+        f"{100 * out['switch_penalty_only_no_novelty_distinguishable']:.1f} %")
+    if em:
+        better = out["agreement"] >= em["agreement"]
+        say(f"  target (held-out agreement >= the EM fit's): {100 * out['agreement']:.1f} % "
+            f"against {100 * em['agreement']:.1f} % -> {'MET' if better else 'NOT MET'}")
     if em:
         say(f"  EM switching regression (dynamax, told 2 states, best label assignment): "
             f"{100 * em['agreement']:.1f} % of all steps, {100 * em['distinguishable']:.1f} % "
