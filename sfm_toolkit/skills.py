@@ -95,8 +95,7 @@ def _label_names(seqs: Sequence[Any]) -> list[str]:
     return names
 
 
-def _per_label_fit(seqs: Sequence[Any], lags: Sequence[int], names: Sequence[str],
-                   per_episode_offsets: bool = False,
+def _per_label_fit(seqs: Sequence[Any], lags: Sequence[int], names: Sequence[str]
                    ) -> tuple[list[Any], list[np.ndarray], np.ndarray, np.ndarray]:
     from primordial.data import delay_embed, robust_scale
     from primordial.primitive import fit_primitive
@@ -110,35 +109,8 @@ def _per_label_fit(seqs: Sequence[Any], lags: Sequence[int], names: Sequence[str
     layout = {"lags": tuple(lags), "obs_keys": seqs[0].sensor_keys,
               "obs_dims": tuple(s.stop - s.start for s in seqs[0].sensor_slices.values()),
               "d_s": seqs[0].sensors.shape[1]}
-    if not per_episode_offsets:
-        return [fit_primitive(Fc[lab == n], Ac[lab == n], f_scale, a_scale, **layout)
-                for n in names], F, f_scale, a_scale
-    episode = np.concatenate([np.full(len(sq.actions), i) for i, sq in enumerate(seqs)])
-    return [_fixed_effects_fit(Fc[lab == n], Ac[lab == n], episode[lab == n], f_scale, a_scale,
-                               layout) for n in names], F, f_scale, a_scale
-
-
-def _fixed_effects_fit(F: np.ndarray, A: np.ndarray, episode: np.ndarray, f_scale: np.ndarray,
-                       a_scale: np.ndarray, layout: dict[str, Any]) -> Any:
-    """``a_t = K φ_t + b_i`` with ``K`` shared and one offset ``b_i`` per episode ``i``: the TLS
-    fit of ``K`` on each episode's centred ``φ`` and ``a`` (the within estimator), then the pooled
-    ``b = ā - K φ̄`` and the residual covariance ``Σ`` about it (what an unseen episode, whose
-    own offset is unknown, will show)."""
-    from primordial import Primitive
-    from primordial.primitive import COV_FLOOR, fit_primitive
-
-    Fw, Aw = F.copy(), A.copy()
-    for i in np.unique(episode):
-        m = episode == i
-        Fw[m] -= F[m].mean(0)
-        Aw[m] -= A[m].mean(0)
-    p = fit_primitive(Fw, Aw, f_scale, a_scale, **layout)
-    b = A.mean(0) - p.K_ @ F.mean(0)
-    R = A - F @ p.K_.T - b
-    cov = R.T @ R / len(R) + COV_FLOOR * np.diag(a_scale ** 2)
-    return Primitive(p.K_, b, cov, excited_directions=p.excited_directions_, rank=p.rank_,
-                     singular_values=p.singular_values_, gap=p.gap_, n_samples=p.n_samples_,
-                     noise_std=p.noise_std_, **layout)
+    return [fit_primitive(Fc[lab == n], Ac[lab == n], f_scale, a_scale, **layout)
+            for n in names], F, f_scale, a_scale
 
 
 def estimate_delay(seqs: Sequence[Any], max_delay: int = 8) -> tuple[int, dict[int, float]]:
