@@ -94,6 +94,20 @@ def test_replay_succeeds_with_the_recorded_task(libraries, capsys):
     assert out.count("success after") == 3
 
 
+def test_unsupervised_extraction_replays_the_guarded_move(data, tmp_path, capsys):
+    # without --use-labels: the contact steps (the only ones exciting the force directions) used
+    # to be dropped as outliers (rank 5, 2 of 5 replays reached the target force)
+    path = tmp_path / "unsupervised.json"
+    code, out, err = run(capsys, "extract", GUARDED, "-o", path, "--data-path", data)
+    assert code == 0, err
+    assert "1 primitive(s) (unsupervised)" in out and "rank 6" in out
+    lib = PrimitiveLibrary.load(path)
+    assert lib[0].n_samples_ == lib.metadata["n_steps"]  # every step kept
+    code, out, err = run(capsys, "replay", PUMA, path, "--episodes", 5)
+    assert code == 0, err
+    assert "5/5 successful" in out and "0 over the force limit" in out
+
+
 def test_replay_against_the_wall_with_env_kwargs(libraries, capsys):
     code, out, err = run(capsys, "replay", PUMA, libraries["guarded"], "--episodes", 1,
                          "--env-kwargs", '{"surface": "wall"}')

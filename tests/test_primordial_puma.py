@@ -183,3 +183,21 @@ def test_sensor_change_through_true_calibrations(guarded_library):
         env_b.close()
     assert all(e.success for e in carried.episodes)
     assert not any(e.success for e in plain.episodes)
+
+
+@pytest.mark.parametrize("n_demos", [4, 6])
+def test_unsupervised_fit_on_few_guarded_moves_keeps_the_contact_steps(recorded, n_demos):
+    # few demonstrations: the contact steps are the only ones exciting the force directions; they
+    # used to be dropped as outliers (6 demos: 70 of 859 steps, rank 1, K err 48 %, 0/5 replays)
+    from primordial import SkillExtractor
+    from sfm_toolkit.skills import library_from_labels, load_demonstrations
+
+    seqs = load_demonstrations("sfm/p-guarded/train-v0", data_path=recorded)[:n_demos]
+    ext = SkillExtractor(lags=[4]).fit(seqs)
+    sup = library_from_labels(seqs, [4])
+    assert sup[0].name == "guarded_move" and sup.metadata["primitive_labels"] == ["guarded_move"]
+    lib = ext.library_
+    assert len(lib) == 1 and ext.diagnostics_["segmentation"]["outliers"] == 0
+    assert lib[0].n_samples_ == sup[0].n_samples_ == sum(len(sq.actions) for sq in seqs)
+    assert lib[0].rank_ == sup[0].rank_ == 6
+    np.testing.assert_allclose(lib[0].K_, sup[0].K_, rtol=1e-9, atol=1e-12)
