@@ -27,13 +27,15 @@ __all__ = ["within_fit", "with_per_episode_offsets", "library_with_per_episode_o
 
 
 def within_fit(
-    F: Sequence[np.ndarray], A: Sequence[np.ndarray], action_scale: np.ndarray
+    F: Sequence[np.ndarray],
+    A: Sequence[np.ndarray],
+    feature_scale: np.ndarray,
+    action_scale: np.ndarray,
 ) -> dict[str, Any]:
     """Fixed-effects TLS over episodes ``F[i] (n_i, d_f)``, ``A[i] (n_i, d_a)`` (input units):
     ``K (d_a, d_f)`` from the episode-centred data, the pooled ``b (d_a,)``, ``Σ (d_a, d_a)``
     about it, and the fitted ``primitive`` of the centred data (rank, excited directions).
-    ``action_scale (d_a,)`` sets the covariance floor (the library's ``COV_FLOOR`` units)."""
-    from primordial.data import robust_scale
+    ``feature_scale (d_f,)``, ``action_scale (d_a,)``: the channel divisors ``σ`` of the fit."""
     from primordial.primitive import COV_FLOOR, fit_primitive
 
     keep = [i for i in range(len(F)) if len(F[i])]
@@ -41,9 +43,10 @@ def within_fit(
         raise ValueError("no steps to fit: every episode is empty for this label.")
     Fw = np.concatenate([F[i] - F[i].mean(0) for i in keep])
     Aw = np.concatenate([A[i] - A[i].mean(0) for i in keep])
-    # channels scaled by their within-episode spread: the between-episode spread (start poses)
-    # that the library's scales include is not in the centred data
-    p = fit_primitive(Fw, Aw, robust_scale(Fw)[0], robust_scale(Aw)[0])
+    # the library's channel scales, as for the pooled fit (the rank is chosen on them): scales
+    # of the centred data would weigh a channel by its contact excursion instead (PUMA guarded
+    # move: rank 3 of 6 excited directions, K err 24 % at 62 s instead of 5 %)
+    p = fit_primitive(Fw, Aw, np.asarray(feature_scale), np.asarray(action_scale))
     Fa, Aa = np.concatenate([F[i] for i in keep]), np.concatenate([A[i] for i in keep])
     b = Aa.mean(0) - p.K_ @ Fa.mean(0)
     R = Aa - Fa @ p.K_.T - b
@@ -70,7 +73,7 @@ def with_per_episode_offsets(library: Any, seqs: Sequence[Any]) -> Any:
     for name, old in zip(names, library, strict=True):
         fit = within_fit([f[z == name] for f, z in zip(F, labels, strict=True)],
                          [sq.actions[z == name] for sq, z in zip(seqs, labels, strict=True)],
-                         library.action_scale)
+                         library.feature_scale, library.action_scale)
         q = fit["primitive"].to_dict()
         d = {**old.to_dict(), "K": fit["K"].tolist(), "b": fit["b"].tolist(),
              "residual_cov": fit["cov"].tolist(),

@@ -15,9 +15,9 @@ D_S, D_A = 6, 3
 
 
 def tared_episodes(rng: np.random.Generator, K: np.ndarray, n: int, steps: int = 120,
-                   tare_spread: float = 50.0) -> list[SkillSequence]:
+                   tare_spread: float = 5.0) -> list[SkillSequence]:
     """``a_t = K (z_t - z_tare) + c + noise`` with ``z_tare`` the episode's first reading: the
-    episodes start far apart (``tare_spread``) and move little within themselves."""
+    episodes start apart (``tare_spread``, as far as they move within themselves)."""
     c = np.array([0.1, -0.2, 0.05])
     out = []
     for i in range(n):
