@@ -354,13 +354,12 @@ def recognition_section(ids: dict[str, str], data: Path, seconds: float, delay: 
         f"{100 * out['switch_penalty_only_no_novelty']:.1f} % / "
         f"{100 * out['switch_penalty_only_no_novelty_distinguishable']:.1f} %")
     if em:
-        better = out["agreement"] >= em["agreement"]
-        say(f"  target (held-out agreement >= the EM fit's): {100 * out['agreement']:.1f} % "
-            f"against {100 * em['agreement']:.1f} % -> {'MET' if better else 'NOT MET'}")
-    if em:
         say(f"  EM switching regression (dynamax, told 2 states, best label assignment): "
             f"{100 * em['agreement']:.1f} % of all steps, {100 * em['distinguishable']:.1f} % "
             f"where the controllers differ ({em['seconds']:.0f} s to fit)")
+        better = out["agreement"] >= em["agreement"]
+        say(f"  target (held-out agreement >= the EM fit's): {100 * out['agreement']:.1f} % "
+            f"against {100 * em['agreement']:.1f} % -> {'MET' if better else 'NOT MET'}")
     return out
 
 
