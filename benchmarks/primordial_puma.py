@@ -21,13 +21,16 @@ cached under ``--out``). Prints every figure against its target:
      (``||a_hat - a_true|| / ||a_true||``); ``vs recorded``: against the recorded actions, whose
      floor ``||a_true - a_rec|| / ||a_rec||`` is the operator's own wander and noise.
 
+   ``per-episode b``: the labelled fit with one offset per episode
+   (``sfm_toolkit.episode_offsets``; the operator re-tares, so ``b`` differs per episode).
    Target: within 5 % from <= 60 s of demonstration.
 2. **Replay** on ``--starts`` random starts (seeds 1000+, never demonstrated): the extracted
    guarded move (target >= 95 % reach the target force without exceeding the limit) and the
    flat-plate mating by the library's gate (target >= 90 %), beside the scripted operators and
    behaviour cloning (``benchmarks/skill_baselines.py``) trained on the same demonstrations.
 3. **Recognition** of held-out matings against the recorded labels, overall and on the steps
-   where the two true controllers act differently.
+   where the two true controllers act differently; with the training label process (default)
+   and with the switch penalty alone. Target: agreement at least the EM fit's.
 4. **Transformation**: (1) frame: the guarded move learned on the table, against the wall
    (``surface="wall"``), with the 0.1 kg adapter and with a 0.5 kg tool; untransformed against
    re-tared (``TaredPolicy``); (2) sensor: the guarded move learned on sensor A carried to
