@@ -331,12 +331,18 @@ def recognition_section(ids: dict[str, str], data: Path, seconds: float, delay: 
     gate = np.concatenate([np.array(["guarded_move", "accommodate"])[
         lib.gate({"gauges": sq.sensors})] for sq in test])
     em = em_agreement(seqs, test, delay, t, differ)
+    # a set-up the library never saw: guarded moves with the 0.5 kg tool (another tare, so
+    # another offset for the untared primitives) should be novel
+    tool = load_demonstrations(ids["tool"], data_path=data)
+    novel_tool = float(np.mean(np.concatenate([
+        nov({"gauges": sq.sensors}, sq.actions).labels < 0 for sq in tool])))
     out = {"agreement": float(np.mean(t == p)), "em": em,
            "agreement_distinguishable": float(np.mean((t == p)[differ])),
            "distinguishable_fraction": float(np.mean(differ)),
            "agreement_no_novelty": float(np.mean(t == p_nonov)),
            "agreement_no_novelty_distinguishable": float(np.mean((t == p_nonov)[differ])),
            "gate_agreement": float(np.mean(t == gate)), "novel": float(np.mean(p == "novel")),
+           "novel_tool": novel_tool,
            "switch_penalty_only": float(np.mean(t == p_plain)),
            "switch_penalty_only_distinguishable": float(np.mean((t == p_plain)[differ])),
            "switch_penalty_only_no_novelty": float(np.mean(t == p_plain0)),
@@ -351,6 +357,8 @@ def recognition_section(ids: dict[str, str], data: Path, seconds: float, delay: 
         f"{100 * out['agreement_no_novelty']:.1f} % / "
         f"{100 * out['agreement_no_novelty_distinguishable']:.1f} %; the gate (observations "
         f"only) {100 * out['gate_agreement']:.1f} %")
+    say(f"  novel: {100 * out['novel']:.1f} % of the held-out matings' steps, "
+        f"{100 * novel_tool:.1f} % of the guarded moves with the 0.5 kg tool (never seen)")
     say(f"  without the training label process (switch penalty only): "
         f"{100 * out['switch_penalty_only']:.1f} % / "
         f"{100 * out['switch_penalty_only_distinguishable']:.1f} %, without novelty "
