@@ -29,7 +29,8 @@ Results (per-episode rows and summaries) are merged per method into ``--out`` (J
 slow PPO evaluation can run separately: ``--methods ppo``.
 
 Usage: ``python benchmarks/wander_skill.py --datasets ID [ID ...] [--methods teacher,naive,skill,
-bc,ppo] [--arenas 20] [--minutes 5] [--lags 4,8,...] [--obs-keys ranges,bump,stalled]``
+bc,ppo] [--arenas 20] [--minutes 5] [--lags 0,10,20] [--obs-keys ranges,bump,stalled]``;
+``--methods ""`` prints the tables of the saved results again (with the PPO curve as it is now).
 """
 
 from __future__ import annotations
@@ -144,10 +145,11 @@ def extract_skill(datasets: list[str], obs_keys: list[str], lags: list[int], use
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--datasets", nargs="+", required=True, help="demonstration dataset ids")
+    parser.add_argument("--datasets", nargs="*", default=[],
+                        help="demonstration dataset ids (for skill and bc)")
     parser.add_argument("--data-path", default=None)
     parser.add_argument("--obs-keys", default="ranges,bump,stalled")
-    parser.add_argument("--lags", default="4,8,12,16,20,24")
+    parser.add_argument("--lags", default="0,10,20")
     parser.add_argument("--use-labels", action="store_true")
     parser.add_argument("--fit", choices=("tls", "ls"), default="tls",
                         help="tls: sfm_toolkit.skills.extract (primordial's TLS primitives); ls: "
@@ -186,6 +188,8 @@ def main() -> None:
         makers["naive"] = (make_naive_controller, True,
                            {"needs": "scripted (hand-written)", "train_wall_s": 0.0})
     res = None
+    if ("skill" in methods or "bc" in methods) and not args.datasets:
+        parser.error("skill and bc need --datasets (the recorded demonstration)")
     if "skill" in methods or "bc" in methods:
         res, fit_wall, demo_s = extract_skill(args.datasets, keys, lags, args.use_labels,
                                               args.skills, args.data_path)

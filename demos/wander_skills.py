@@ -97,16 +97,16 @@ def plot_curve(curve_path: Path, skill_path: Path, path: Path) -> bool:
     levels = dict(curve.get("reference", {}))
     if skill_path.exists():
         ms = json.loads(skill_path.read_text())["methods"]
-        for name in ("skill", "bc"):
+        for name, label in (("skill", "skill"), ("skill_sup", "skill (labels)"), ("bc", "bc")):
             if "on_ppo_eval_protocol" in ms.get(name, {}):
-                levels[name] = ms[name]["on_ppo_eval_protocol"]
+                levels[label] = ms[name]["on_ppo_eval_protocol"]
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
     for ax, (key, label) in zip(axes, [("coverage", "coverage"),
                                        ("collisions_per_minute", "collisions / min"),
                                        ("stuck_fraction", "fraction of time stuck")],
                                 strict=True):
         ax.plot(steps, [p[key] for p in pts], "o-", label="PPO")
-        for (name, lvl), color in zip(levels.items(), ["k", "tab:green", "tab:orange"],
+        for (name, lvl), color in zip(levels.items(), ["k", "tab:green", "tab:olive", "tab:orange"],
                                       strict=False):
             ax.axhline(lvl[key], ls="--", color=color, label=name)
         ax.set_xlabel("environment steps")
