@@ -19,10 +19,17 @@ residual covariance ``Σ_k``; its cost of a step is ``c_tk = r_tᵀ Σ_k⁻¹ r_
 4. **Penalised DP and refits.** Viterbi over steps with costs ``c_tk`` and a switch penalty
    ``λ`` (default ``log N``, the BIC price of one change point), refit, iterate until the labels
    stop changing; primitives left with fewer than ``n_min = max(10 (d_f + 1), w)`` steps are
-   dropped; outlier steps (beyond the 1 - 1e-4 point of ``χ²(d_a)``) stay out of the refits.
+   dropped; outlier steps (beyond the 1 - 1e-4 point of ``χ²(d_a)`` under their primitive fitted
+   with them included) stay out of the refits.
 5. **Model selection.** Merge two primitives when the merged TLS fit has the lower BIC
-   (``Σ n_k log det Σ_k + (k P + n_switch) log N``, ``P = d_a (d_f + 1) + d_a (d_a + 1) / 2``), then
-   back to 4. The BIC of the greedy merge path down to one primitive is the reported evidence.
+   (``Σ n_k log det Λ_k + (k P + n_switch) log N``,
+   ``P = d_a (d_f + 1) + d_a (d_a + 1) / 2 + d_a²``), then back to 4.
+   ``Λ_k = Γ₀ - Γ₁ Γ₀⁻¹ Γ₁ᵀ`` is the innovation covariance of primitive ``k``'s residuals
+   under a VAR(1) (``Γ₀ = Σ_k``, ``Γ₁`` their lag-1 covariance within its runs): an operator's
+   slowly wandering offset makes the residuals autocorrelated, and the i.i.d. likelihood
+   (``Λ = Σ``) would count each step as independent evidence for splitting one controller by
+   the level of its offset. The BIC of the greedy merge path down to one primitive is the
+   reported evidence.
 6. **Splits.** If at least ``n_min`` steps are outliers of every primitive (a primitive acting in
    runs shorter than a window never seeds step 3), a new primitive is seeded from them and kept
    when the BIC falls and no merge undoes it (at most ``MAX_SPLITS`` times).
@@ -203,7 +210,8 @@ def segment(
         labels, models, n_iter, inliers = _dp_refit(Xts, labels, d_f, switch_penalty, n_min,
                                                     max_iter)
         history.append(n_iter)
-        path = _merge_path(models, labels, d_f, d_a, n_total)
+        path = _merge_path(models, labels, d_f, d_a, n_total,
+                           _lag_grams(Xts, _fitted(labels, inliers), len(models)))
         diag["bic_path"] = path
         if len(path) < 2 or path[1]["bic"] >= path[0]["bic"]:
             break
@@ -247,7 +255,8 @@ def _split_outliers(Xts, labels, models, inliers, d_f, penalty, n_min, max_iter,
     if len(new_models) <= k:
         return None
     d_a = Xts[0].shape[1] - 1 - d_f
-    path = _merge_path(new_models, new_labels, d_f, d_a, n_total)
+    path = _merge_path(new_models, new_labels, d_f, d_a, n_total,
+                       _lag_grams(Xts, _fitted(new_labels, new_inliers), len(new_models)))
     return new_labels, new_models, new_inliers, n_iter, path
 
 
@@ -358,14 +367,67 @@ def _n_switches(labels: Sequence[np.ndarray], i: int | None = None, j: int | Non
     return total
 
 
-def _merge_path(models: list[Model], labels, d_f: int, d_a: int, n_total: int) -> list[dict]:
-    """BIC of the current models and of greedy pairwise merges down to one primitive."""
+def _fitted(labels: Sequence[np.ndarray], inliers: Sequence[np.ndarray]) -> list[np.ndarray]:
+    return [np.where(ok, z, -1) for z, ok in zip(labels, inliers, strict=True)]
+
+
+def _lag_grams(Xts: Sequence[np.ndarray], labels: Sequence[np.ndarray], k: int) -> np.ndarray:
+    """``C (k, k, p+1, p+1)``: ``C_ij = Σ x_t x_(t-1)ᵀ`` over consecutive steps labelled ``i``
+    at ``t`` and ``j`` at ``t - 1`` (``-1``, an outlier, pairs with nothing)."""
+    p1 = Xts[0].shape[1]
+    C = np.zeros((k, k, p1, p1))
+    for X, z in zip(Xts, labels, strict=True):
+        zt, zp = z[1:], z[:-1]
+        for i in range(k):
+            for j in range(k):
+                m = (zt == i) & (zp == j)
+                if m.any():
+                    C[i, j] += X[1:][m].T @ X[:-1][m]
+    return C
+
+
+def innovation_logdet(m: Model, lag_gram: np.ndarray) -> float:
+    """``log det`` of the one-step prediction error of ``m``'s residuals under a VAR(1),
+    ``Γ₀ - Γ₁ Γ₀⁻¹ Γ₁ᵀ`` (``Γ₀ = W̃ G W̃ᵀ / n``, ``Γ₁ = W̃ C W̃ᵀ / n_pairs``, ``C`` the lag
+    Gram of the model's steps, ``n_pairs = C[-1, -1]`` as the last channel is 1).
+
+    The ``-2 log`` likelihood per step of autocorrelated residuals: a residual that wanders
+    slowly (an operator's drifting offset) is predicted from the previous one and adds little,
+    while a second controller's residual ``(K_1 - K_2) φ_t`` keeps the innovations of ``φ``.
+    White residuals give about ``log det Σ``.
+    """
+    n_pairs = lag_gram[-1, -1]
+    if n_pairs < 2:
+        return m.logdet
+    g0 = m.cov
+    g1 = m.W @ lag_gram @ m.W.T / n_pairs
+    inn = g0 - g1 @ np.linalg.solve(g0, g1.T)
+    inn = 0.5 * (inn + inn.T) + COV_FLOOR * np.eye(g0.shape[0])
+    sign, logdet = np.linalg.slogdet(inn)
+    return float(logdet) if sign > 0 else m.logdet
+
+
+def _merge_path(models: list[Model], labels, d_f: int, d_a: int, n_total: int,
+                lag_grams: np.ndarray | None = None) -> list[dict]:
+    """BIC of the current models and of greedy pairwise merges down to one primitive.
+
+    With ``lag_grams`` (:func:`_lag_grams` of the fitted steps) each model's fit term is
+    ``n log det`` of its residuals' VAR(1) innovations (:func:`innovation_logdet`, ``d_a²`` more
+    parameters per model): with autocorrelated residuals the i.i.d. likelihood counts every
+    step as independent evidence and splits one controller by the slow wander of its offset.
+    """
     logn = np.log(n_total)
-    P = d_a * (d_f + 1) + d_a * (d_a + 1) / 2
+    P = d_a * (d_f + 1) + d_a * (d_a + 1) / 2 + (0 if lag_grams is None else d_a * d_a)
     grams = [m.gram for m in models]
-    fits = [n * ld for n, ld in ((m.n, m.logdet) for m in models)]
-    names = list(range(len(models)))
-    groups = [[c] for c in names]
+    groups = [[c] for c in range(len(models))]
+
+    def fit_term(m: Model, members: list[int]) -> float:
+        if lag_grams is None:
+            return m.n * m.logdet
+        C = lag_grams[np.ix_(members, members)].sum(axis=(0, 1))
+        return m.n * innovation_logdet(m, C)
+
+    fits = [fit_term(m, g) for m, g in zip(models, groups, strict=True)]
     sw = _n_switches(labels)
     path = [{"k": len(models), "bic": float(sum(fits) + (len(models) * P + sw) * logn),
              "merged": None}]
@@ -375,16 +437,17 @@ def _merge_path(models: list[Model], labels, d_f: int, d_a: int, n_total: int) -
         for a in range(len(grams)):
             for b in range(a + 1, len(grams)):
                 m = Model(grams[a] + grams[b], d_f)
-                delta = m.n * m.logdet - fits[a] - fits[b]
+                fm = fit_term(m, groups[a] + groups[b])
+                delta = fm - fits[a] - fits[b]
                 delta -= (P + _n_switches(lab, a, b)) * logn
                 if best is None or delta < best[0]:
-                    best = (delta, a, b, m)
-        delta, a, b, m = best
+                    best = (delta, a, b, m, fm)
+        delta, a, b, m, fm = best
         sw -= _n_switches(lab, a, b)
         for z in lab:
             z[z == b] = a
             z[z > b] -= 1
-        grams[a], fits[a] = m.gram, m.n * m.logdet
+        grams[a], fits[a] = m.gram, fm
         groups[a] = groups[a] + groups[b]
         del grams[b], fits[b], groups[b]
         path.append({"k": len(grams), "bic": float(sum(fits) + (len(grams) * P + sw) * logn),

@@ -353,3 +353,39 @@ def test_bad_labels_are_refused_with_a_remedy(switching, labels, message):
         return
     with pytest.raises(PrimordialError, match=message):
         SkillExtractor().fit(switching.S, switching.A, labels=labels)
+
+
+def _wandering_operator(seed, second_controller=False, T=4000, d_f=4, d_a=3):
+    """Augmented scaled steps of one controller whose command wanders (OU, 0.99 per step, 3x
+    the white noise), labelled by the wander's sign; or of two controllers (time halves)."""
+    rng = np.random.default_rng(seed)
+    F = rng.normal(size=(T, d_f)).cumsum(0) * 0.1
+    K = rng.normal(size=(2, d_a, d_f))
+    o = np.zeros((T, d_a))
+    for t in range(1, T):
+        o[t] = 0.99 * o[t - 1] + np.sqrt(1 - 0.99**2) * rng.normal(size=d_a)
+    half = np.arange(T) >= T // 2
+    A = (np.where(half[:, None], F @ K[1].T, F @ K[0].T) if second_controller else F @ K[0].T)
+    A = A + 0.5 + 0.1 * rng.normal(size=(T, d_a)) + 0.3 * o
+    Z = np.concatenate([F, A], 1)
+    X = np.c_[(Z - Z.mean(0)) / Z.std(0), np.ones(T)]
+    z = half.astype(int) if second_controller else (o[:, 0] > 0).astype(int)
+    return X, z, d_f, d_a
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_bic_merges_a_controller_split_by_its_wandering_offset(seed):
+    from primordial.segmentation import Model, _lag_grams, _merge_path
+
+    # the i.i.d. BIC counts every step of an autocorrelated residual as independent evidence
+    # (measured: it keeps the split by 1,100-2,600); the VAR(1) innovations merge (by 850-2,300)
+    X, z, d_f, d_a = _wandering_operator(seed)
+    models = [Model(X[z == c].T @ X[z == c], d_f) for c in (0, 1)]
+    iid = _merge_path(models, [z], d_f, d_a, len(z))
+    var = _merge_path(models, [z], d_f, d_a, len(z), _lag_grams([X], [z], 2))
+    assert iid[1]["bic"] > iid[0]["bic"] and var[1]["bic"] < var[0]["bic"] - 500
+    # two controllers with the same wander stay two
+    X, z, d_f, d_a = _wandering_operator(seed, second_controller=True)
+    models = [Model(X[z == c].T @ X[z == c], d_f) for c in (0, 1)]
+    var = _merge_path(models, [z], d_f, d_a, len(z), _lag_grams([X], [z], 2))
+    assert var[1]["bic"] > var[0]["bic"] + 1000
