@@ -11,7 +11,8 @@
 ``extract`` fits primitives ``a = K s + b`` on the datasets' observations ``--obs-keys`` (raw
 gauges by default) and actions: unsupervised (``primordial.SkillExtractor``: the number of
 primitives and their switches from the data) or, with ``--use-labels``, one primitive per
-recorded operator label. ``--lags auto`` estimates the operator's reaction delay. It prints the
+recorded operator label (``SkillExtractor.fit(..., labels=...)``; steps without a label are left
+out), named after it. ``--lags auto`` estimates the operator's reaction delay. It prints the
 primitives (rank = excited sensor directions, steps, residual) and writes the library JSON.
 ``recognize`` segments every episode of a dataset and compares with the recorded labels.
 ``replay`` runs the library's gate policy on random starts of an environment (by default with
@@ -61,7 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--lags", type=_lags, default="auto",
                     help="'auto' (estimate the reaction delay), a delay D, or a list D1,D2")
     ex.add_argument("--use-labels", action="store_true",
-                    help="one primitive per recorded operator label (supervised)")
+                    help="one primitive per recorded operator label (supervised; steps "
+                         "without a label are left out)")
     ex.add_argument("--overwrite", action="store_true", help="replace an existing output")
     ex.add_argument("--data-path", type=Path, default=None, help="datasets root")
     rec = sub.add_parser("recognize", help="segment a dataset with a library")
