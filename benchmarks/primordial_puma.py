@@ -319,35 +319,30 @@ def recognition_section(ids: dict[str, str], data: Path, seconds: float, delay: 
     differ = np.concatenate([np.linalg.norm(g.actions(sq.sensors) - a.actions(sq.sensors), axis=1)
                              > 3 * 0.003 * np.sqrt(6) for sq in test])
     t, p = np.concatenate(rec.truth), np.concatenate(rec.predicted)
-    nov = lib.recognize  # without the novelty test
-    p_nonov = np.concatenate([np.array(["guarded_move", "accommodate"])[
-        nov({"gauges": sq.sensors}, sq.actions, novelty=False).labels] for sq in test])
-    # the switch penalty alone, without the training label process (transitions, first label)
-    p_plain = np.concatenate([np.array(["guarded_move", "accommodate", "novel"])[
-        nov({"gauges": sq.sensors}, sq.actions, temporal=False).labels] for sq in test])
-    p_plain0 = np.concatenate([np.array(["guarded_move", "accommodate"])[
-        nov({"gauges": sq.sensors}, sq.actions, novelty=False, temporal=False).labels]
-        for sq in test])
-    gate = np.concatenate([np.array(["guarded_move", "accommodate"])[
-        lib.gate({"gauges": sq.sensors})] for sq in test])
+    names = np.array(["guarded_move", "accommodate", "novel"])
+
+    def named(seqs_: list[Any], **kw: Any) -> np.ndarray:
+        return np.concatenate([names[lib.recognize({"gauges": sq.sensors}, sq.actions,
+                                                   **kw).labels] for sq in seqs_])
+
+    def agree(q: np.ndarray) -> tuple[float, float]:
+        return float(np.mean(t == q)), float(np.mean((t == q)[differ]))
+
+    gate = np.concatenate([names[lib.gate({"gauges": sq.sensors})] for sq in test])
     em = em_agreement(seqs, test, delay, t, differ)
     # a set-up the library never saw: guarded moves with the 0.5 kg tool (another tare, so
     # another offset for the untared primitives) should be novel
-    tool = load_demonstrations(ids["tool"], data_path=data)
-    novel_tool = float(np.mean(np.concatenate([
-        nov({"gauges": sq.sensors}, sq.actions).labels < 0 for sq in tool])))
-    out = {"agreement": float(np.mean(t == p)), "em": em,
-           "agreement_distinguishable": float(np.mean((t == p)[differ])),
-           "distinguishable_fraction": float(np.mean(differ)),
-           "agreement_no_novelty": float(np.mean(t == p_nonov)),
-           "agreement_no_novelty_distinguishable": float(np.mean((t == p_nonov)[differ])),
+    novel_tool = float(np.mean(named(load_demonstrations(ids["tool"], data_path=data))
+                               == "novel"))
+    out = {"em": em, "distinguishable_fraction": float(np.mean(differ)),
            "gate_agreement": float(np.mean(t == gate)), "novel": float(np.mean(p == "novel")),
-           "novel_tool": novel_tool,
-           "switch_penalty_only": float(np.mean(t == p_plain)),
-           "switch_penalty_only_distinguishable": float(np.mean((t == p_plain)[differ])),
-           "switch_penalty_only_no_novelty": float(np.mean(t == p_plain0)),
-           "switch_penalty_only_no_novelty_distinguishable": float(
-               np.mean((t == p_plain0)[differ]))}
+           "novel_tool": novel_tool}
+    # the default; without the novelty test; the switch penalty alone (no label process)
+    for key, q in (("agreement", p), ("agreement_no_novelty", named(test, novelty=False)),
+                   ("switch_penalty_only", named(test, temporal=False)),
+                   ("switch_penalty_only_no_novelty", named(test, novelty=False,
+                                                            temporal=False))):
+        out[key], out[key + "_distinguishable"] = agree(q)
     say("\nrecognition of held-out matings (labelled library):")
     say(rec.summary())
     say(f"  agreement {100 * out['agreement']:.1f} % of all steps, "
