@@ -1,4 +1,12 @@
-"""Wander-v0 skill evaluation: run any SB3-style controller in seeded arenas and score it.
+"""Wander-v0 skills: the recipe, scoring any controller in seeded arenas, and the baselines' glue.
+
+* The extraction recipe that works best (``WANDER_OBS_KEYS``, ``WANDER_LAGS``) and the
+  demonstration it is extracted from (``DEMO_*``); see ``docs/wander_skill.md``.
+* Scoring: :func:`run_arena`, :func:`evaluate` (below).
+* Baselines on the same footing: :class:`DelayedFeatures` / :class:`FeaturePolicy` (a model,
+  e.g. behaviour cloning, acting on the skill's delay-embedded features online),
+  :func:`demonstration_features`, :func:`least_squares_library` (per-label least-squares
+  primitives in a ``PrimitiveLibrary``), :func:`make_training_env` (SB3 vectorised workers).
 
 A *controller factory* ``make(env) -> controller`` builds, for one environment, anything with
 SB3's ``predict(obs, state=None, episode_start=None, deterministic=True) -> (action, state)``
