@@ -31,7 +31,8 @@ from sfm_envs.envs.wander.metrics import EpisodeMetrics, EpisodeRecorder, summar
 
 __all__ = ["ENV_ID", "run_arena", "evaluate", "steps_for_minutes", "make_training_env",
            "WANDER_OBS_KEYS", "WANDER_LAGS", "DEMO_SEED", "DEMO_EPISODES", "DEMO_STEPS",
-           "DelayedFeatures", "FeaturePolicy", "demonstration_features", "least_squares_library"]
+           "DelayedFeatures", "FeaturePolicy", "demonstration_features", "least_squares_library",
+           "replay_report"]
 
 ENV_ID = "sfm_envs/Wander-v0"
 
@@ -230,3 +231,54 @@ def least_squares_library(sequences: Sequence[Any], lags: Sequence[int]) -> Any:
         gate_model=ObservationGate.fit(F, z, len(prims), f_scale) if len(prims) > 1 else None,
         metadata={"primitive_labels": names, "n_steps": n_total,
                   "n_sequences": len(sequences), "fit": "least squares per label"})
+
+
+def replay_report(library: Any, episodes: int = 10, seed: int = 1000,
+                  env_kwargs: dict[str, Any] | None = None, render_mode: str | None = None
+                  ) -> str:
+    """``sfm-skills replay sfm_envs/Wander-v0 skills.json``: the library's gate policy in arenas
+    ``seed, seed + 1, ...`` (arena seed = reset seed), 5 simulated minutes each unless
+    ``env_kwargs["max_episode_steps"]`` says otherwise; the Wander metrics per episode and
+    pooled, and the share of steps each primitive acted."""
+    from primordial import PrimitiveLibrary
+
+    lib = PrimitiveLibrary.load(library) if not isinstance(library, PrimitiveLibrary) \
+        else library
+    if int(episodes) < 1:
+        raise ValueError(f"episodes={episodes}: replay at least 1 episode.")
+    kwargs = dict(env_kwargs or {})
+    steps = int(kwargs.pop("max_episode_steps", steps_for_minutes(5.0)))
+    if render_mode is not None:
+        kwargs["render_mode"] = render_mode
+    names = list(lib.metadata.get("primitive_labels") or [f"primitive {k}" for k in
+                                                          range(len(lib))])
+    used = np.zeros(len(lib))
+    policies: list[Any] = []
+
+    class _Counting:
+        def __init__(self, env: gym.Env) -> None:
+            self.policy = lib.policy(env)
+
+        def predict(self, obs: Any, state: Any = None, episode_start: Any = None,
+                    deterministic: bool = True) -> tuple[np.ndarray, None]:
+            out = self.policy.predict(obs, state, episode_start, deterministic)
+            used[self.policy.last_primitive] += 1
+            return out
+
+    lines, eps = [], []
+    for k in range(int(seed), int(seed) + int(episodes)):
+        m, _ = run_arena(lambda env: policies.append(_Counting(env)) or policies[-1], k, steps,
+                         env_kwargs=kwargs)
+        eps.append(m)
+        lines.append(f"  arena {k}: coverage {m.coverage:.3f}, {m.collisions} collisions, "
+                     f"stalled {100 * m.stalled_fraction:.1f} %, stuck "
+                     f"{100 * m.stuck_fraction:.1f} %, {m.n_jams} jams "
+                     f"({m.n_unescaped} not escaped)")
+    s = summarize(eps)
+    head = (f"{len(eps)} arena(s) x {steps * 0.05 / 60:g} min: coverage {s['coverage']:.3f}, "
+            f"collisions/min {s['collisions_per_minute']:.2f}, stalled "
+            f"{100 * s['stalled_fraction']:.1f} %, stuck {100 * s['stuck_fraction']:.1f} %, "
+            f"escape median {s['escape_median']:.1f} s")
+    share = ", ".join(f"{n} {100 * u / max(used.sum(), 1):.0f} %" for n, u in
+                      zip(names, used, strict=True))
+    return "\n".join([head, f"steps acted by each primitive: {share}", *lines])
