@@ -16,7 +16,8 @@ out), named after it. ``--lags auto`` estimates the operator's reaction delay. I
 primitives (rank = excited sensor directions, steps, residual) and writes the library JSON.
 ``recognize`` segments every episode of a dataset and compares with the recorded labels.
 ``replay`` runs the library's gate policy on random starts of an environment (by default with
-the settings the datasets were recorded with, e.g. the task) and prints the success rate.
+the settings the datasets were recorded with, e.g. the task) and prints the success rate (on
+``sfm_envs/Wander-v0``, which has no success, its coverage, collision, stall and jam metrics).
 Bad input ends with a one-line error on stderr saying what to do, and exit code 2.
 The work is done by :mod:`sfm_toolkit.skills`. See ``docs/skills.md``.
 """
@@ -126,6 +127,12 @@ def _replay(args: argparse.Namespace) -> int:
             raise CLIError("--env-kwargs must be a JSON object of env settings.")
     import sfm_envs  # noqa: F401 - registers the environments
 
+    if args.env_id == "sfm_envs/Wander-v0":  # no success criterion: the wander metrics
+        from sfm_toolkit.wander_skills import replay_report
+
+        print(replay_report(args.library, episodes=args.episodes, seed=args.seed,
+                            env_kwargs=kwargs, render_mode=args.render))
+        return 0
     summary, used = replay(args.env_id, args.library, episodes=args.episodes, seed=args.seed,
                            env_kwargs=kwargs, render_mode=args.render, video=args.video)
     print(summary.describe())
