@@ -138,3 +138,24 @@ def test_least_squares_library_round_trips_and_acts(demo: tuple[str, object], tm
     a, _ = pol.predict(obs)
     assert a.shape == (2,) and np.all(np.abs(a) <= 1.0)
     env.close()
+
+
+def test_sfm_skills_extract_and_replay_on_wander(demo: tuple[str, object], tmp_path,
+                                                 capsys: pytest.CaptureFixture) -> None:
+    from sfm_cli.skills import main
+
+    ds, root = demo
+    out = tmp_path / "skills.json"
+    assert main(["extract", ds, "-o", str(out), "--obs-keys", ",".join(WANDER_OBS_KEYS),
+                 "--lags", ",".join(map(str, WANDER_LAGS)), "--data-path", str(root)]) == 0
+    lib = PrimitiveLibrary.load(out)
+    assert lib.lags == tuple(WANDER_LAGS) and lib.d_a == 2
+    capsys.readouterr()
+    assert main(["replay", ENV_ID, str(out), "--episodes", "2", "--seed", "7",
+                 "--env-kwargs", '{"max_episode_steps": 300}']) == 0
+    text = capsys.readouterr().out
+    assert text.startswith("2 arena(s) x 0.25 min: coverage ")
+    assert "arena 7:" in text and "arena 8:" in text and "steps acted by each primitive" in text
+    # bad input: a key the recording does not have
+    assert main(["extract", ds, "-o", str(tmp_path / "x.json"), "--obs-keys", "gauges",
+                 "--data-path", str(root)]) == 2
