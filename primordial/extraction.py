@@ -42,7 +42,10 @@ from primordial.recognition import (
 )
 from primordial.segmentation import OUTLIER_ALPHA, default_window, segment
 
-__all__ = ["SkillExtractor"]
+__all__ = ["SkillExtractor", "NOVELTY_FOLDS"]
+
+#: Episode folds for the novelty thresholds of a supervised fit (``SkillExtractor.novelty_folds``).
+NOVELTY_FOLDS = 4
 
 
 class SkillExtractor:
@@ -56,6 +59,12 @@ class SkillExtractor:
     switch_penalty: ``λ`` of the DP, in ``-2 log`` likelihood units, or ``"bic"`` (``log N``).
     novelty_quantile: quantile of window-averaged training scores that sets ``τ_k``.
     max_iter: DP/refit iterations per number of primitives.
+    novelty_folds: supervised fits only: the novelty thresholds come from each sequence's scores
+        under primitives fitted without its fold (sequence ``i`` in fold ``i mod n``; in-sample
+        residuals understate a new demonstration's where the fit extrapolates, e.g. a guarded
+        move's few contact steps, and held-out contact was flagged novel). ``None``:
+        ``NOVELTY_FOLDS`` (4); ``0``: in-sample scores. In-sample also with fewer sequences than
+        folds or when a fold's complement lacks a label. Unsupervised fits score in-sample.
 
     Fitted attributes
     -----------------
@@ -76,6 +85,7 @@ class SkillExtractor:
         switch_penalty: float | str = "bic",
         novelty_quantile: float = NOVELTY_QUANTILE,
         max_iter: int = 20,
+        novelty_folds: int | None = None,
     ) -> None:
         self.obs_keys = obs_keys
         self.lags = lags
@@ -83,6 +93,7 @@ class SkillExtractor:
         self.switch_penalty = switch_penalty
         self.novelty_quantile = novelty_quantile
         self.max_iter = max_iter
+        self.novelty_folds = novelty_folds
 
     def fit(self, observations: Any, actions: Any = None,
             labels: Sequence[Any] | None = None) -> SkillExtractor:
@@ -144,11 +155,16 @@ class SkillExtractor:
             p.name = name
         # Outlier steps (kept out of the fits) are clipped so a switch step does not set τ.
         cap = float(chi2.ppf(1 - OUTLIER_ALPHA, d_a)) / d_a
-        pieces = [(F[a:b], A[a:b], z[a:b]) for F, A, z in zip(F_list, A_list, z_list, strict=True)
+        folds = (NOVELTY_FOLDS if self.novelty_folds is None else int(self.novelty_folds)) \
+            if given is not None else 0
+        held = (_held_out_scores(F_list, A_list, z_list, k, folds, f_scale, a_scale, layout)
+                if folds >= 2 and len(S_list) >= folds else None)
+        seq_own = held if held is not None else [
+            _own_scores(prims, F, A, z) for F, A, z in zip(F_list, A_list, z_list, strict=True)]
+        pieces = [(F[a:b], np.minimum(cap, o[a:b]), z[a:b])
+                  for F, o, z in zip(F_list, seq_own, z_list, strict=True)
                   for a, b in _labelled_runs(z)]
-        own = [np.minimum(cap, np.take_along_axis(
-            np.stack([p.mahalanobis(F, A) / d_a for p in prims], 1), z[:, None], 1)[:, 0])
-            for F, A, z in pieces]
+        own = [o for _, o, _ in pieces]
         zp = [z for _, _, z in pieces]
         tau = novelty_thresholds(own, zp, k, window, self.novelty_quantile)
         nov_pen, nov_evidence = calibrate_novelty_penalty(
@@ -169,6 +185,7 @@ class SkillExtractor:
                                   "actions": np.flatnonzero(a_const).tolist()},
             "segmentation": seg_diag,
             "novelty_penalty": {"value": nov_pen, "evidence": nov_evidence},
+            "novelty_scores": "held-out folds" if held is not None else "in-sample",
             "primitives": [{"rank": p.rank_, "singular_values": p.singular_values_,
                             "gap": p.gap_, "residual_rms": p.residual_rms_,
                             "n_samples": p.n_samples_, "noise_std": p.noise_std_,
@@ -187,6 +204,37 @@ class SkillExtractor:
         self._check()
         seg = self.library_.recognize(observations, actions)
         return [s.labels for s in seg] if isinstance(seg, list) else seg.labels
+
+
+def _own_scores(prims: Sequence[Any], F: np.ndarray, A: np.ndarray, z: np.ndarray
+                ) -> np.ndarray:
+    """``s_(t, z_t) (T,)``: each step's normalised score under its own primitive (``z < 0``:
+    under primitive 0, never used)."""
+    S = np.stack([p.mahalanobis(F, A) / A.shape[1] for p in prims], 1)
+    return S[np.arange(len(z)), np.maximum(z, 0)]
+
+
+def _held_out_scores(F_list: Sequence[np.ndarray], A_list: Sequence[np.ndarray],
+                     z_list: Sequence[np.ndarray], k: int, folds: int, f_scale: np.ndarray,
+                     a_scale: np.ndarray, layout: dict[str, Any]) -> list[np.ndarray] | None:
+    """Own scores ``[(T_i,)]`` of each sequence under primitives fitted on the other folds
+    (same channel scales); ``None`` when a fold's complement has fewer than 3 steps of a label."""
+    out: list[np.ndarray] = [np.empty(0)] * len(F_list)
+    for f in range(folds):
+        rest = [i for i in range(len(F_list)) if i % folds != f]
+        Fr = np.concatenate([F_list[i] for i in rest])
+        Ar = np.concatenate([A_list[i] for i in rest])
+        zr = np.concatenate([z_list[i] for i in rest])
+        if np.any(np.bincount(zr[zr >= 0], minlength=k) < 3):
+            return None
+        try:
+            prims = [fit_primitive(Fr[zr == c], Ar[zr == c], f_scale, a_scale, **layout)
+                     for c in range(k)]
+        except (PrimordialError, np.linalg.LinAlgError):
+            return None
+        for i in range(f, len(F_list), folds):
+            out[i] = _own_scores(prims, F_list[i], A_list[i], z_list[i])
+    return out
 
 
 def _labelled_runs(z: np.ndarray) -> list[tuple[int, int]]:

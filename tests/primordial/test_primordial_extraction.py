@@ -389,3 +389,21 @@ def test_bic_merges_a_controller_split_by_its_wandering_offset(seed):
     models = [Model(X[z == c].T @ X[z == c], d_f) for c in (0, 1)]
     var = _merge_path(models, [z], d_f, d_a, len(z), _lag_grams([X], [z], 2))
     assert var[1]["bic"] > var[0]["bic"] + 1000
+
+
+def test_supervised_novelty_thresholds_from_held_out_folds(switching):
+    # 6 sequences (each training sequence cut in two): each scored by primitives fitted on the
+    # other folds, whose residuals are larger than in-sample ones
+    S = [h for s in switching.S for h in np.array_split(s, 2)]
+    A = [h for a in switching.A for h in np.array_split(a, 2)]
+    z = [h for v in switching.z for h in np.array_split(v, 2)]
+    held = SkillExtractor().fit(S, A, labels=z)
+    insample = SkillExtractor(novelty_folds=0).fit(S, A, labels=z)
+    assert held.diagnostics_["novelty_scores"] == "held-out folds"
+    assert insample.diagnostics_["novelty_scores"] == "in-sample"
+    assert np.all(held.library_.thresholds > insample.library_.thresholds)
+    for p, q in zip(held.library_, insample.library_, strict=True):  # same primitives
+        assert np.array_equal(p.K_, q.K_)
+    # fewer sequences than folds: in-sample
+    three = SkillExtractor().fit(switching.S, switching.A, labels=switching.z)
+    assert three.diagnostics_["novelty_scores"] == "in-sample"
