@@ -27,6 +27,7 @@ squares gets as many poses as fit in the time shape from motion took. The paper'
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import sys
 import time
@@ -216,7 +217,7 @@ def record_holds(cfg: Config, data_path: Path, dataset_id: str, arm: tuple, pose
            data_path=data_path, overwrite=True, max_episode_steps=steps, progress=False,
            env_kwargs={"sensor_seed": cfg.sensor_seed, "payload_mass": mass,
                        "payload_offset": list(arm), "control": "joint_velocity"},
-           stream=_Quiet())
+           stream=io.StringIO())
     ds = load_dataset(dataset_id, data_path=data_path)
     Z, q, W = [], [], []
     for ep in ds.iterate_episodes():
@@ -246,7 +247,7 @@ def record_wave(cfg: Config, data_path: Path, dataset_id: str, arm: tuple, mass:
            seed=cfg.seed, data_path=data_path, overwrite=True, max_episode_steps=steps,
            progress=progress, env_kwargs={"sensor_seed": cfg.sensor_seed,
                                           "payload_mass": mass, "payload_offset": list(arm)},
-           stream=_Quiet())
+           stream=io.StringIO())
     ep = next(load_dataset(dataset_id, data_path=data_path).iterate_episodes())
     return Wave(Z=np.asarray(ep.observations["gauges"], float),
                 W=np.asarray(ep.infos["wrench"], float),
@@ -254,14 +255,6 @@ def record_wave(cfg: Config, data_path: Path, dataset_id: str, arm: tuple, mass:
                 seconds=steps * 0.02)
 
 
-class _Quiet:
-    """Swallows the recorder's per-dataset summaries (the demo prints its own)."""
-
-    def write(self, _text: str) -> int:
-        return 0
-
-    def flush(self) -> None:
-        pass
 
 
 # ------------------------------------------------------------------------------------------

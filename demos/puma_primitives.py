@@ -23,6 +23,7 @@ starts, shorter calibration waves).
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import sys
 import time
@@ -37,12 +38,6 @@ PUMA = "sfm_envs/PumaWrist-v0"
 ARMS = ((0.0, 0.0, 0.10), (0.07, 0.0, 0.10), (0.0, 0.07, 0.10))
 
 
-class _Quiet:
-    def write(self, _text: str) -> int:
-        return 0
-
-    def flush(self) -> None:
-        pass
 
 
 def record_demonstrations(data_path: Path, dataset_id: str, kind: str, episodes: int, seed: int,
@@ -59,7 +54,7 @@ def record_demonstrations(data_path: Path, dataset_id: str, kind: str, episodes:
     device: Any = mating_device(seed=seed) if kind == "mating" else "scripted"
     record(PUMA, dataset_id, task=task, device=device, episodes=episodes, seed=seed,
            data_path=data_path, overwrite=True, stochastic=True, progress=False,
-           env_kwargs=dict(env_kwargs or {}), stream=_Quiet())
+           env_kwargs=dict(env_kwargs or {}), stream=io.StringIO())
     return dataset_id
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 
 import pytest
@@ -17,19 +18,13 @@ MATING = "sfm/t-mating/train-v0"
 MATING_TEST = "sfm/t-mating/test-v0"
 
 
-class _Quiet:
-    def write(self, _text):
-        return 0
-
-    def flush(self):
-        pass
 
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     """Guarded moves (10 episodes) and matings (8 + 3 held out), with the operator's noise."""
     root = tmp_path_factory.mktemp("skills_data")
-    common = {"data_path": root, "progress": False, "stochastic": True, "stream": _Quiet()}
+    common = {"data_path": root, "progress": False, "stochastic": True, "stream": io.StringIO()}
     record(PUMA, GUARDED, task="guarded_move", episodes=10, seed=0, **common)
     record(PUMA, MATING, task="accommodate", device=mating_device(seed=0), episodes=8, seed=0,
            **common)

@@ -3,6 +3,8 @@ PumaWrist-v0 demonstrations (real PyBullet DIRECT, real Minari datasets on disk)
 
 from __future__ import annotations
 
+import io
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -73,12 +75,6 @@ def test_true_controller_refuses_joint_velocity_control():
 
 
 # -- on recorded datasets --------------------------------------------------------------------
-class _Quiet:
-    def write(self, _text):
-        return 0
-
-    def flush(self):
-        pass
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +84,7 @@ def recorded(tmp_path_factory):
     from sfm_toolkit.skills import mating_device
 
     root = tmp_path_factory.mktemp("puma_skills")
-    common = {"data_path": root, "progress": False, "stochastic": True, "stream": _Quiet()}
+    common = {"data_path": root, "progress": False, "stochastic": True, "stream": io.StringIO()}
     record(PUMA, "sfm/p-guarded/train-v0", task="guarded_move", episodes=12, seed=0, **common)
     record(PUMA, "sfm/p-guarded/test-v0", task="guarded_move", episodes=4, seed=500, **common)
     record(PUMA, "sfm/p-mating/train-v0", task="accommodate", device=mating_device(seed=0),
