@@ -34,7 +34,7 @@ from primordial.data import as_demonstrations, delay_embed, normalize_lags, robu
 from primordial.exceptions import NotFittedError, PrimordialError
 from primordial.gate import ObservationGate
 from primordial.library import PrimitiveLibrary
-from primordial.primitive import fit_primitive
+from primordial.primitive import fit_primitive, resolve_rank
 from primordial.recognition import (
     NOVELTY_QUANTILE,
     calibrate_novelty_penalty,
@@ -65,6 +65,13 @@ class SkillExtractor:
         move's few contact steps, and held-out contact was flagged novel). ``None``:
         ``NOVELTY_FOLDS`` (4); ``0``: in-sample scores. In-sample also with fewer sequences than
         folds or when a fold's complement lacks a label. Unsupervised fits score in-sample.
+    rank: TLS rank of each primitive's final fit (:func:`primordial.primitive.fit_primitive`):
+        ``None`` (default: the singular-value gap), an int or ``"full"`` (every feature
+        direction). The segmentation's local fits still choose their own ranks.
+    gate_keys: observation keys (a subset of ``obs_keys``) whose features, at every delay, the
+        observation gate reads (``ObservationGate.features``, saved in the library file);
+        ``None`` (default): all features. E.g. the bump and stall flags only, so which primitive
+        acts follows the contact history and not the ranges.
 
     Fitted attributes
     -----------------
@@ -86,6 +93,8 @@ class SkillExtractor:
         novelty_quantile: float = NOVELTY_QUANTILE,
         max_iter: int = 20,
         novelty_folds: int | None = None,
+        rank: int | str | None = None,
+        gate_keys: Sequence[str] | None = None,
     ) -> None:
         self.obs_keys = obs_keys
         self.lags = lags
@@ -94,6 +103,8 @@ class SkillExtractor:
         self.novelty_quantile = novelty_quantile
         self.max_iter = max_iter
         self.novelty_folds = novelty_folds
+        self.rank = rank
+        self.gate_keys = gate_keys
 
     def fit(self, observations: Any, actions: Any = None,
             labels: Sequence[Any] | None = None) -> SkillExtractor:
@@ -149,7 +160,9 @@ class SkillExtractor:
         Fc, Ac = np.concatenate(F_list), np.concatenate(A_list)
         zc = np.where(np.concatenate(inliers), np.concatenate(z_list), -1)
         layout = {"lags": lags, "obs_keys": keys, "obs_dims": dims, "d_s": d_s}
-        prims = [fit_primitive(Fc[zc == c], Ac[zc == c], f_scale, a_scale, **layout)
+        rank = resolve_rank(self.rank, d_f)
+        gate_cols = _gate_columns(self.gate_keys, keys, dims, d_s, len(lags))
+        prims = [fit_primitive(Fc[zc == c], Ac[zc == c], f_scale, a_scale, rank=rank, **layout)
                  for c in range(k)]
         for p, name in zip(prims, names, strict=True):
             p.name = name
@@ -157,7 +170,8 @@ class SkillExtractor:
         cap = float(chi2.ppf(1 - OUTLIER_ALPHA, d_a)) / d_a
         folds = (NOVELTY_FOLDS if self.novelty_folds is None else int(self.novelty_folds)) \
             if given is not None else 0
-        held = (_held_out_scores(F_list, A_list, z_list, k, folds, f_scale, a_scale, layout)
+        held = (_held_out_scores(F_list, A_list, z_list, k, folds, f_scale, a_scale,
+                                 dict(layout, rank=rank))
                 if folds >= 2 and len(S_list) >= folds else None)
         seq_own = held if held is not None else [
             _own_scores(prims, F, A, z) for F, A, z in zip(F_list, A_list, z_list, strict=True)]
@@ -169,13 +183,15 @@ class SkillExtractor:
         tau = novelty_thresholds(own, zp, k, window, self.novelty_quantile)
         nov_pen, nov_evidence = calibrate_novelty_penalty(
             [o / tau[z] for o, z in zip(own, zp, strict=True)], penalty / d_a)
-        gate = ObservationGate.fit([F for F, _, _ in pieces], zp, k, f_scale) if k > 1 else None
+        gate = (ObservationGate.fit([F for F, _, _ in pieces], zp, k, f_scale, gate_cols)
+                if k > 1 else None)
         self.library_ = PrimitiveLibrary(
             prims, obs_keys=None if keys is None else list(keys), obs_dims=dims, lags=lags,
             feature_scale=f_scale, action_scale=a_scale, thresholds=tau, switch_penalty=penalty,
             window=window, novelty_penalty=nov_pen, gate_model=gate,
             metadata={"n_steps": n_total, "n_sequences": len(S_list),
-                      "supervised": given is not None},
+                      "supervised": given is not None, "rank": self.rank,
+                      "gate_keys": None if self.gate_keys is None else list(self.gate_keys)},
         )
         self.labels_ = z_list
         self.diagnostics_ = {
@@ -235,6 +251,27 @@ def _held_out_scores(F_list: Sequence[np.ndarray], A_list: Sequence[np.ndarray],
         for i in range(f, len(F_list), folds):
             out[i] = _own_scores(prims, F_list[i], A_list[i], z_list[i])
     return out
+
+
+def _gate_columns(gate_keys: Sequence[str] | None, keys: Sequence[str] | None,
+                  dims: Sequence[int] | None, d_s: int, n_lags: int) -> list[int] | None:
+    """Columns ``J`` of ``φ = [s_(t-l)]`` (``n_lags`` blocks of ``d_s``) holding ``gate_keys``."""
+    if gate_keys is None:
+        return None
+    if isinstance(gate_keys, str) or not gate_keys:
+        raise PrimordialError(f"gate_keys={gate_keys!r}: give a non-empty list of observation "
+                              "keys, or None for all features.")
+    if keys is None:
+        raise PrimordialError("gate_keys needs dict observations (keys to choose from); the "
+                              "demonstrations are flat arrays.")
+    offsets = dict(zip(keys, np.cumsum([0, *dims[:-1]]).tolist(), strict=True))
+    unknown = [g for g in gate_keys if g not in offsets]
+    if unknown:
+        raise PrimordialError(f"gate_keys {unknown} are not among the observation keys "
+                              f"{list(keys)}; choose from those (obs_keys=...).")
+    size = dict(zip(keys, dims, strict=True))
+    return [lag * d_s + offsets[g] + j for lag in range(n_lags) for g in gate_keys
+            for j in range(size[g])]
 
 
 def _labelled_runs(z: np.ndarray) -> list[tuple[int, int]]:

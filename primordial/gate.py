@@ -1,6 +1,7 @@
 """Run-time choice of the primitive from observations alone: a sticky-HMM forward filter.
 
-Symbols: scaled features ``u_t = φ_t / σ_φ (d_f,)``; per primitive ``k`` a Gaussian
+Symbols: scaled features ``u_t = φ_t[J] / σ_φ[J] (d_g,)`` (``J``: the gate's own feature columns,
+``ObservationGate.features``; default all ``d_f``, ``d_g = d_f``); per primitive ``k`` a Gaussian
 ``N(μ_k, Σ_k)`` fitted on the training steps labelled ``k`` (``Σ_k`` plus ``ε I`` in scaled
 units, so quiet or constant channels stay well-posed); prior ``π_k`` = training frequencies;
 transitions ``P(z_t = j | z_(t-1) = i) = ρ`` if ``i = j`` else ``(1 - ρ)/(K - 1)``, with the stay
@@ -34,16 +35,25 @@ GATE_RIDGE = 1e-3
 class ObservationGate:
     """Per-primitive Gaussians of the scaled features and a sticky HMM forward filter.
 
-    Attributes: ``means (K, d_f)``, ``covs (K, d_f, d_f)`` (scaled units), ``log_prior (K,)``,
-    ``stay`` (ρ), ``scale (d_f,)`` (the feature divisors ``σ_φ``), ``transitions (K, K)``
+    Attributes: ``means (K, d_g)``, ``covs (K, d_g, d_g)`` (scaled units), ``log_prior (K,)``,
+    ``stay`` (ρ), ``scale (d_g,)`` (the feature divisors ``σ_φ[J]``), ``features`` ``J (d_g,)``
+    int or ``None`` (the columns of ``φ (d_f,)`` the gate reads; ``None``: all, ``d_g = d_f``,
+    as in files without the field), ``transitions (K, K)``
     (``A``, rows sum to 1) and ``initial (K,)`` (``π⁰``) of the training label process; both
     default (older files) to the sticky chain ``ρ`` started from the prior.
     """
 
     def __init__(self, means: np.ndarray, covs: np.ndarray, log_prior: np.ndarray,
                  stay: float, scale: np.ndarray, transitions: np.ndarray | None = None,
-                 initial: np.ndarray | None = None) -> None:
+                 initial: np.ndarray | None = None, features: Sequence[int] | None = None
+                 ) -> None:
         self.means = np.asarray(means, dtype=np.float64)
+        self.features = None if features is None else np.asarray(features, dtype=int).reshape(-1)
+        if self.features is not None and (self.features.shape != (self.means.shape[1],)
+                                          or np.any(self.features < 0)):
+            raise ValueError(f"features {self.features.tolist()}: expected "
+                             f"{self.means.shape[1]} non-negative column indices of φ, one per "
+                             "gate mean; refit the gate (ObservationGate.fit).")
         self.covs = np.asarray(covs, dtype=np.float64)
         self.log_prior = np.asarray(log_prior, dtype=np.float64)
         self.stay = float(stay)
@@ -75,9 +85,19 @@ class ObservationGate:
 
     @classmethod
     def fit(cls, features: Sequence[np.ndarray], labels: Sequence[np.ndarray], n_primitives: int,
-            scale: np.ndarray) -> ObservationGate:
-        """Fit on raw features ``[Φ_i (T_i, d_f)]`` with training labels ``[z_i (T_i,)]``."""
+            scale: np.ndarray, columns: Sequence[int] | None = None) -> ObservationGate:
+        """Fit on raw features ``[Φ_i (T_i, d_f)]`` with training labels ``[z_i (T_i,)]`` and
+        divisors ``scale (d_f,)``; ``columns``: the feature columns ``J`` the gate reads
+        (``None``: all)."""
+        cols = None if columns is None else np.asarray(columns, dtype=int).reshape(-1)
+        scale = np.asarray(scale, dtype=np.float64)
         U = np.concatenate(features) / scale
+        if cols is not None:
+            d_f = U.shape[1]
+            if cols.size == 0 or np.any(cols < 0) or np.any(cols >= d_f):
+                raise ValueError(f"columns {cols.tolist()}: give at least one feature index in "
+                                 f"0..{d_f - 1}.")
+            U, scale = U[:, cols], scale[cols]
         z = np.concatenate(labels)
         d = U.shape[1]
         means = np.zeros((n_primitives, d))
@@ -97,11 +117,14 @@ class ObservationGate:
         stay = float(np.clip(1.0 - (n_switch + 1) / z.size, 0.5, 0.999))
         prior = (counts + 1.0) / (counts.sum() + n_primitives)
         trans, init = label_process(labels, n_primitives)
-        return cls(means, covs, np.log(prior), stay, scale, trans, init)
+        return cls(means, covs, np.log(prior), stay, scale, trans, init, cols)
 
     def log_likelihood(self, F: np.ndarray) -> np.ndarray:
         """``log N(u_t; μ_k, Σ_k)`` ``(T, K)`` for raw features ``F (T, d_f)``."""
-        U = np.atleast_2d(F) / self.scale
+        U = np.atleast_2d(F)
+        if self.features is not None:
+            U = U[:, self.features]
+        U = U / self.scale
         out = np.empty((U.shape[0], self.n_primitives))
         for k in range(self.n_primitives):
             W = np.linalg.solve(self._chol[k], (U - self.means[k]).T)
@@ -145,12 +168,13 @@ class ObservationGate:
         return {"means": self.means.tolist(), "covs": self.covs.tolist(),
                 "log_prior": self.log_prior.tolist(), "stay": self.stay,
                 "scale": self.scale.tolist(), "transitions": self.transitions.tolist(),
-                "initial": self.initial.tolist()}
+                "initial": self.initial.tolist(),
+                "features": None if self.features is None else self.features.tolist()}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> ObservationGate:
         return cls(d["means"], d["covs"], d["log_prior"], d["stay"], d["scale"],
-                   d.get("transitions"), d.get("initial"))
+                   d.get("transitions"), d.get("initial"), d.get("features"))
 
 
 def label_process(labels: Sequence[np.ndarray], n_primitives: int

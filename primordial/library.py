@@ -10,13 +10,16 @@ File format (JSON, UTF-8)::
       "thresholds": [...], "switch_penalty": 8.7, "window": 27,           # recognition
       "novelty_penalty": 1.45,                                            # λ_n
       "primitives": [{"K": ..., "b": ..., "residual_cov": ..., "name": "press" | null, ...}],
-      "gate": {"means": ..., "covs": ..., "log_prior": ..., "stay": ..., "scale": ...} | null,
+      "gate": {"means": ..., "covs": ..., "log_prior": ..., "stay": ..., "scale": ...,
+               "features": [...] | null} | null,                        # J: the gate's columns
       "metadata": {...}
     }
 
 Versions: 2 added ``novelty_penalty`` (required) and each primitive's ``name``. Version 1 files
 load with ``novelty_penalty`` (if absent) defaulting to ``switch_penalty / d_a`` (the novelty DP's
-penalty before it was calibrated) and unnamed primitives; other versions are refused.
+penalty before it was calibrated) and unnamed primitives; other versions are refused. The
+gate's optional ``features`` (the columns of ``φ`` it reads, ``SkillExtractor(gate_keys=...)``)
+defaults to all columns, so version-2 files without it read as before.
 """
 
 from __future__ import annotations
@@ -123,10 +126,14 @@ class PrimitiveLibrary:
             if got != want:
                 raise PrimordialError(f"{name} has shape {got}; expected {want}.")
         g = self.gate_model
-        if g is not None and (g.means.shape != (len(self), d_f)):
+        d_g = d_f if g is None or g.features is None else len(g.features)
+        if g is not None and (g.means.shape != (len(self), d_g)):
             raise PrimordialError(
-                f"gate means have shape {g.means.shape}; expected ({len(self)}, {d_f})."
+                f"gate means have shape {g.means.shape}; expected ({len(self)}, {d_g})."
             )
+        if g is not None and g.features is not None and np.any(g.features >= d_f):
+            raise PrimordialError(f"gate features {g.features.tolist()} index beyond the "
+                                  f"library's d_f={d_f} features.")
 
     # -- container -------------------------------------------------------------------------
     def __len__(self) -> int:

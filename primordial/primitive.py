@@ -27,7 +27,7 @@ from calibration.factorization import choose_rank, factorize, gram_moments
 from primordial.data import delay_embed, flatten_observations
 from primordial.exceptions import PrimordialError
 
-__all__ = ["Primitive", "fit_primitive", "tls_from_moments", "COV_FLOOR"]
+__all__ = ["Primitive", "fit_primitive", "tls_from_moments", "resolve_rank", "COV_FLOOR"]
 
 #: Floor on the residual variance in scaled units (channel spread = 1), so noise-free data stay
 #: well-posed for Mahalanobis scores.
@@ -40,6 +40,19 @@ NOISE_FLOOR = 1e-4
 #: A rank whose feature block ``V_φ`` has a singular value below this is not a graph over the
 #: features (a direction of pure action noise): the rank is lowered.
 MIN_GRAPH_SV = 0.05
+
+
+def resolve_rank(rank: int | str | None, d_f: int) -> int | None:
+    """The TLS rank asked for: ``None`` (choose by the gap), ``"full"`` -> ``d_f``, or an int
+    ``1..d_f``; anything else is an error that says what to pass."""
+    if rank is None:
+        return None
+    if isinstance(rank, str) and rank == "full":
+        return int(d_f)
+    if isinstance(rank, (int, np.integer)) and not isinstance(rank, bool) and 1 <= rank <= d_f:
+        return int(rank)
+    raise PrimordialError(f"rank={rank!r}: use None (the singular-value gap), 'full' or an int "
+                          f"in 1..d_f = 1..{d_f}.")
 
 
 def tls_from_moments(
@@ -104,6 +117,7 @@ def fit_primitive(
     feature_scale: np.ndarray,
     action_scale: np.ndarray,
     noise_weighting: bool = True,
+    rank: int | str | None = None,
     **layout: Any,
 ) -> Primitive:
     """Fit one primitive on its steps: ``F (n, d_f)``, ``A (n, d_a)`` in input units.
@@ -111,6 +125,10 @@ def fit_primitive(
     ``feature_scale (d_f,)`` and ``action_scale (d_a,)`` are the channel divisors ``σ``;
     ``noise_weighting``: re-weight channels by their estimated noise
     (:func:`channel_noise_weights`) after the rank is chosen on the spread-scaled data;
+    ``rank``: ``None`` (the largest singular-value gap, module docstring), an int ``r`` in
+    ``1..d_f`` or ``"full"`` (``r = min(d_f, n - 1)``: every feature direction the steps span, for
+    exact full-rank features without a gap, e.g. range sensors); a rank whose feature block is
+    not a graph over the features is still lowered (``MIN_GRAPH_SV``);
     ``layout`` (lags, obs_keys, obs_dims, d_s) is passed to :class:`Primitive`.
     """
     n, d_f = F.shape
@@ -124,7 +142,13 @@ def fit_primitive(
     Z = (X - x_mean) / scale
     Z[:, np.ptp(X, axis=0) == 0] = 0.0
     gram, mean = gram_moments(Z, center=True)
-    rank = tls_from_moments(mean, gram, d_f)["rank"]
+    asked = resolve_rank(rank, d_f)
+    if asked is not None and asked > n - 1:
+        if rank != "full":
+            raise PrimordialError(f"rank={rank} needs at least {asked + 1} steps; this primitive "
+                                  f"has {n}: use a lower rank, 'full' or None.")
+        asked = n - 1  # "full": every direction these n centred steps span
+    rank = tls_from_moments(mean, gram, d_f, asked)["rank"]
     if noise_weighting:
         omega, _ = channel_noise_weights(Z, d_f, rank)
         scale = scale * omega
