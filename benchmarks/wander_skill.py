@@ -143,6 +143,22 @@ def extract_skill(datasets: list[str], obs_keys: list[str], lags: list[int], use
     return res, wall, demo_s
 
 
+def refit_skill(seqs: list[Any], keys: list[str], lags: list[int], use_labels: bool,
+                rank: int | str | None, gate_keys: list[str] | None) -> Any:
+    """``primordial.SkillExtractor(rank=, gate_keys=)`` on the loaded episodes (what
+    ``sfm_toolkit.skills.extract`` runs, with the two options it does not pass)."""
+    from primordial import SkillExtractor
+
+    ext = SkillExtractor(obs_keys=keys, lags=lags, rank=rank, gate_keys=gate_keys)
+    ext.fit(seqs, labels=[np.asarray(sq.labels, dtype=str) for sq in seqs] if use_labels
+            else None)
+    lib = ext.library_
+    lib.metadata["primitive_labels"] = [p.name or f"primitive {k}" for k, p in enumerate(lib)]
+    print(f"refit: rank={rank!r}, gate_keys={gate_keys}: {len(lib)} primitive(s), ranks "
+          f"{[p.rank_ for p in lib]}", flush=True)
+    return lib
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--datasets", nargs="*", default=[],
@@ -155,9 +171,17 @@ def main() -> None:
                         help="tls: sfm_toolkit.skills.extract (primordial's TLS primitives); ls: "
                              "one least-squares primitive per recorded label "
                              "(sfm_toolkit.wander_skills.least_squares_library)")
+    parser.add_argument("--rank", default=None,
+                        help="TLS rank of each primitive (SkillExtractor(rank=)): an int or "
+                             "'full'; default: the singular-value gap")
+    parser.add_argument("--gate-keys", default=None,
+                        help="observation keys the gate reads, comma-separated "
+                             "(SkillExtractor(gate_keys=)); default: all features")
     parser.add_argument("--skills", type=Path, default=Path("out/wander_skills/skills.json"))
     parser.add_argument("--methods", default="teacher,naive,skill,bc,ppo")
     parser.add_argument("--arenas", type=int, default=20)
+    parser.add_argument("--first-arena", type=int, default=0,
+                        help="arenas first..first+arenas-1 (100: the validation arenas)")
     parser.add_argument("--minutes", type=float, default=5.0)
     parser.add_argument("--ppo-model", type=Path, default=Path("out/wander_ppo/ppo_wander.zip"))
     parser.add_argument("--ppo-curve", type=Path,
@@ -170,7 +194,10 @@ def main() -> None:
     keys = [k for k in args.obs_keys.split(",") if k]
     lags = [int(v) for v in args.lags.split(",")]
     methods = [m for m in args.methods.split(",") if m]
-    arenas = list(range(args.arenas))
+    arenas = list(range(args.first_arena, args.first_arena + args.arenas))
+    rank = (None if args.rank is None else args.rank if args.rank == "full"
+            else int(args.rank))
+    gate_keys = None if args.gate_keys is None else [k for k in args.gate_keys.split(",") if k]
     steps = steps_for_minutes(args.minutes)
     result: dict[str, Any] = json.loads(args.out.read_text()) if args.out.exists() else {}
     result.setdefault("methods", {})
@@ -197,9 +224,14 @@ def main() -> None:
             t0 = time.perf_counter()
             least_squares_library(res.sequences, lags).save(args.skills)
             fit_wall = time.perf_counter() - t0
+        elif rank is not None or gate_keys is not None:
+            res.library = refit_skill(res.sequences, list(res.library.obs_keys), lags,
+                                      args.use_labels, rank, gate_keys)
+            res.library.save(args.skills)
         result.setdefault("recipes", {})[f"skill{args.tag}"] = {
             "datasets": args.datasets, "obs_keys": keys, "lags": lags,
             "use_labels": args.use_labels, "fit": args.fit, "demo_seconds": demo_s,
+            "rank": rank, "gate_keys": gate_keys,
             "n_primitives": len(res.library),
             "primitive_labels": res.library.metadata.get("primitive_labels")}
     if "skill" in methods:
