@@ -56,6 +56,7 @@ from calibration.trials import (
     perturb_reference,
     torque_excitation,
 )
+from sfm_cli.errors import run_reporting_errors
 from sfm_toolkit import calibrate_datasets, format_report
 
 __all__ = ["main", "build_parser", "run", "save_known_loads", "load_known_loads",
@@ -249,18 +250,11 @@ def _run_stream(args: argparse.Namespace, out: Path | None, json_out: Path | Non
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``sfm-calibrate``; returns the exit code (0 ok, 2 bad input)."""
     args = build_parser().parse_args(argv)
-    from sfm_envs.recording import DatasetError
 
-    try:
+    def command() -> None:
         run(args)
-    except (ValueError, DatasetError, OSError) as exc:
-        # CLIError, the calibration errors (ValueError subclasses), a malformed dataset id, a
-        # missing or malformed dataset (DatasetError), an unwritable output
-        message = " ".join(str(exc).split())
-        print(f"{PROG}: error: {message}", file=sys.stderr)
-        return 2
-    return 0
 
+    return run_reporting_errors(PROG, command)
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

@@ -30,6 +30,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from sfm_cli.errors import run_reporting_errors
+
 __all__ = ["main", "build_parser", "CLIError"]
 
 PROG = "sfm-skills"
@@ -150,22 +152,8 @@ def _replay(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``sfm-skills``; returns the exit code (0 ok, 2 bad input)."""
     args = build_parser().parse_args(argv)
-    from sfm_envs.recording import DatasetError
-
-    try:
-        if args.command == "extract":
-            _extract(args)
-        elif args.command == "recognize":
-            _recognize(args)
-        else:
-            return _replay(args)
-    except (ValueError, DatasetError, OSError) as exc:
-        # CLIError, SkillsError, primordial's errors (ValueError subclasses), a missing or
-        # malformed dataset, a missing library file
-        message = " ".join(str(exc).split())
-        print(f"{PROG}: error: {message}", file=sys.stderr)
-        return 2
-    return 0
+    commands = {"extract": _extract, "recognize": _recognize, "replay": _replay}
+    return run_reporting_errors(PROG, lambda: commands[args.command](args))
 
 
 if __name__ == "__main__":  # pragma: no cover
