@@ -256,5 +256,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     return run_reporting_errors(PROG, command)
 
+
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
