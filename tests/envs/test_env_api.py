@@ -59,9 +59,13 @@ def test_gymnasium_and_sb3_checkers_pass_without_warnings(env_id, kwargs):
         env.close()
 
 
-@pytest.mark.parametrize("control", ["twist", "joint_velocity"])
-def test_joint_velocity_control_passes_the_checkers(control):
-    env = make("sfm_envs/PumaWrist-v0", "guarded_move", control=control)
+@pytest.mark.parametrize("task, kwargs", [
+    ("guarded_move", {"control": "twist"}),
+    ("guarded_move", {"control": "joint_velocity"}),
+    ("accommodate", {"surface": "wall"}),
+], ids=["twist", "joint_velocity", "wall"])
+def test_puma_variants_pass_the_checkers(task, kwargs):
+    env = make("sfm_envs/PumaWrist-v0", task, **kwargs)
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")

@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import warnings
-
 import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import sfm_envs  # noqa: F401 - registers the environments
 from sfm_envs.envs.puma_wrist import FORCE_LIMIT, FORCE_TARGET, HOME_Q, HOME_Q_WALL
@@ -108,17 +105,6 @@ def test_damping_operator_succeeds_against_the_wall(task):
         assert info["contact_force"] == pytest.approx(FORCE_TARGET, abs=1.5)
         if task == "accommodate":
             assert info["tilt_error"] < np.deg2rad(1.0)
-    finally:
-        env.close()
-
-
-def test_wall_env_passes_the_gymnasium_checker():
-    env = gym.make(PUMA, task="accommodate", surface="wall")
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            gym_check_env(env.unwrapped, skip_render_check=True)
-        assert [str(w.message) for w in caught] == []
     finally:
         env.close()
 

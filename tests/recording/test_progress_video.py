@@ -11,19 +11,11 @@ import termios
 
 import imageio.v2 as imageio
 import imageio_ffmpeg
-import pytest
 
 from sfm_envs.recording import record, replay_main
 from sfm_envs.recording.progress import LineProgress, progress
 
 WANDER = "sfm_envs/Wander-v0"
-
-
-@pytest.fixture
-def root(tmp_path, monkeypatch):
-    path = tmp_path / "datasets"
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(path))
-    return path
 
 
 def test_recording_off_a_terminal_prints_one_line_per_episode(root, capsys):

@@ -45,14 +45,6 @@ PUMA = "sfm_envs/PumaWrist-v0"
 WANDER = "sfm_envs/Wander-v0"
 
 
-@pytest.fixture
-def root(tmp_path, monkeypatch):
-    """A fresh datasets root, also set as MINARI_DATASETS_PATH (so minari.load_dataset sees it)."""
-    path = tmp_path / "datasets"
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(path))
-    return path
-
-
 def _ds_id(env_id: str, name: str = "scripted") -> str:
     short = env_id.split("/")[1].split("-")[0].lower()
     return f"test/{short}/{name}-v0"
