@@ -13,6 +13,7 @@ from primordial.exceptions import (
     PrimordialError,
 )
 from primordial.extraction import SkillExtractor
+from primordial.features import FeatureMap
 from primordial.gate import ObservationGate
 from primordial.library import PrimitiveLibrary
 from primordial.policy import LibraryPolicy
@@ -21,6 +22,7 @@ from primordial.recognition import Segmentation
 
 __all__ = [
     "SkillExtractor",
+    "FeatureMap",
     "PrimitiveLibrary",
     "Primitive",
     "Segmentation",

@@ -22,6 +22,7 @@ from primordial.exceptions import PrimordialError
 
 __all__ = [
     "as_demonstrations",
+    "observation_dims",
     "flatten_observations",
     "normalize_lags",
     "delay_embed",
@@ -138,6 +139,25 @@ def _check_matrix(name: str, X: np.ndarray, i: int) -> None:
             f"{name}[{i}] contains NaN/inf (first rows {rows[:5].tolist()}); drop or repair "
             "those steps before fitting."
         )
+
+
+def observation_dims(observations: Any, actions: Any = None) -> dict[str, int] | None:
+    """``{key: values per step}`` of the first demonstration's dict observations (the keys one
+    may name, e.g. for traces), or ``None`` for arrays or input :func:`as_demonstrations`
+    refuses."""
+    if actions is None:
+        eps = list(observations) if isinstance(observations, (list, tuple)) else [observations]
+        if not eps or not hasattr(eps[0], "actions"):
+            return None
+        first, _ = _episode_parts(eps[0], None)
+    elif isinstance(observations, (np.ndarray, Mapping)):
+        first = observations
+    else:
+        seqs = list(observations)
+        first = seqs[0] if seqs else None
+    if not isinstance(first, Mapping):
+        return None
+    return {str(k): int(np.prod(np.asarray(v).shape[1:], dtype=int)) for k, v in first.items()}
 
 
 def as_demonstrations(

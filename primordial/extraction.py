@@ -4,13 +4,17 @@ Pipeline (symbols as in :mod:`primordial.data` and :mod:`primordial.segmentation
 
 1. Validate and flatten the demonstrations ``[S_i (T_i, d_s)]``, ``[A_i (T_i, d_a)]``; scale each
    channel by its robust spread ``σ`` (:func:`primordial.data.robust_scale`; constant channels get
-   ``σ = 1`` and are reported); delay-embed ``φ_t = [s_(t-l)]``.
+   ``σ = 1`` and are reported); delay-embed ``φ_t = [s_(t-l)]``. With ``hinges``/``traces`` a
+   :class:`primordial.features.FeatureMap` gives ``φ_t = [x_(t-l); y_t]`` instead (hinge-expanded
+   step features ``x``, delayed, then traces ``y``), each step-feature and trace column scaled by
+   its own ``σ``; gate-only traces (of keys outside ``obs_keys``) are left out of steps 2-3.
 2. Segment the scaled ``[φ, a, 1]`` steps without labels (:func:`primordial.segmentation.segment`):
    local window fits, greedy cover by cross-window scores, Viterbi with a switch penalty and TLS
    refits until the labels stop changing, BIC merges. The number of primitives and each one's rank
    come from the data; the evidence is in ``diagnostics_``.
 3. Refit each primitive on its steps by TLS through :func:`calibration.factorization.factorize`
-   (:func:`primordial.primitive.fit_primitive`), in input units.
+   (:func:`primordial.primitive.fit_primitive`), in input units; or, with ``fit="ls"``, by ridge
+   least squares (:mod:`primordial.least_squares`). The segmentation's local fits stay TLS.
 4. Novelty thresholds ``τ_k`` from the window-averaged training scores, the novelty penalty
    calibrated on them, and the observation-only gate (:class:`primordial.gate.ObservationGate`)
    on the training labels.
@@ -24,17 +28,25 @@ named after it (``Primitive.name``); steps 3-4 are the same.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 from scipy.stats import chi2
 
-from primordial.data import as_demonstrations, delay_embed, normalize_lags, robust_scale
+from primordial.data import (
+    as_demonstrations,
+    delay_embed,
+    normalize_lags,
+    observation_dims,
+    robust_scale,
+)
 from primordial.exceptions import NotFittedError, PrimordialError
+from primordial.features import TRACE_PREFIX, FeatureMap
 from primordial.gate import ObservationGate
+from primordial.least_squares import RIDGE
 from primordial.library import PrimitiveLibrary
-from primordial.primitive import fit_primitive, resolve_rank
+from primordial.primitive import check_fit, fit_primitive, resolve_rank
 from primordial.recognition import (
     NOVELTY_QUANTILE,
     calibrate_novelty_penalty,
@@ -69,9 +81,22 @@ class SkillExtractor:
         ``None`` (default: the singular-value gap), an int or ``"full"`` (every feature
         direction). The segmentation's local fits still choose their own ranks.
     gate_keys: observation keys (a subset of ``obs_keys``) whose features, at every delay, the
-        observation gate reads (``ObservationGate.features``, saved in the library file);
-        ``None`` (default): all features. E.g. the bump and stall flags only, so which primitive
+        observation gate reads (``ObservationGate.features``, saved in the library file), and
+        ``"trace:KEY"`` entries for all of ``KEY``'s traces; ``None`` (default): all features
+        (gate-only traces included). E.g. the bump and stall flags only, so which primitive
         acts follows the contact history and not the ranges.
+    hinges: ``{key: knots}`` (knots ascending, ``> 0``, in the key's units; keys of
+        ``obs_keys``): the key's ``d`` values are replaced by ``len(knots) d`` hinge features
+        ``max(0, k_j - v) / k_j`` (:mod:`primordial.features`). ``None``: raw values.
+    traces: ``{key: taus}`` (time constants in steps, ``> 0``): exponential traces of the key's
+        raw values appended to ``φ`` (not delayed). A key outside ``obs_keys`` (e.g.
+        ``wheel_speed``) gives gate-only traces: zero gain in every ``K``.
+    fit: ``"tls"`` (default) or ``"ls"``: the final fit of each primitive
+        (:func:`primordial.primitive.fit_primitive`); ``"ls"`` is ridge least squares, errors in
+        the actions only, for exact features (simulated range sensors); ``rank`` does not apply.
+        Kept as ``fit_method`` (``fit`` is the method).
+    ridge: ``λ`` of ``fit="ls"``: penalty ``λ n ‖B‖²`` on the gains ``B`` of the scaled features
+        (:mod:`primordial.least_squares`), intercept not penalised; ``0``: plain least squares.
 
     Fitted attributes
     -----------------
@@ -95,6 +120,10 @@ class SkillExtractor:
         novelty_folds: int | None = None,
         rank: int | str | None = None,
         gate_keys: Sequence[str] | None = None,
+        hinges: Mapping[str, Sequence[float]] | None = None,
+        traces: Mapping[str, Sequence[float]] | None = None,
+        fit: str = "tls",
+        ridge: float = RIDGE,
     ) -> None:
         self.obs_keys = obs_keys
         self.lags = lags
@@ -105,6 +134,10 @@ class SkillExtractor:
         self.novelty_folds = novelty_folds
         self.rank = rank
         self.gate_keys = gate_keys
+        self.hinges = hinges
+        self.traces = traces
+        self.fit_method = fit
+        self.ridge = ridge
 
     def fit(self, observations: Any, actions: Any = None,
             labels: Sequence[Any] | None = None) -> SkillExtractor:
@@ -119,25 +152,35 @@ class SkillExtractor:
         """
         t0 = time.perf_counter()
         lags = normalize_lags(self.lags)
-        S_list, A_list, keys, dims = as_demonstrations(observations, actions, self.obs_keys)
-        d_s, d_a = S_list[0].shape[1], A_list[0].shape[1]
-        d_f = d_s * len(lags)
+        fit_kind, ridge = check_fit(self.fit_method, self.ridge)
+        spec = FeatureMap(self.hinges, self.traces)
+        S_list, A_list, keys, dims, fmap = _demonstrations(observations, actions, self.obs_keys,
+                                                           spec)
+        d_s = S_list[0].shape[1] if fmap is None else sum(dims)
+        d_a = A_list[0].shape[1]
         n_total = sum(S.shape[0] for S in S_list)
         given = None if labels is None else _check_labels(labels, S_list)
-        if given is None and n_total < 3 * (d_f + d_a):
-            raise PrimordialError(
-                f"{n_total} steps are too few for {d_f} features and {d_a} actions; record at "
-                f"least {3 * (d_f + d_a)} (better: tens of steps per parameter)."
-            )
-        s_scale, s_const = robust_scale(np.concatenate(S_list))
+        s_scale, s_const = robust_scale(np.concatenate(S_list)[:, :d_s])
         a_scale, a_const = robust_scale(np.concatenate(A_list))
+        if fmap is None:
+            f_scale = np.tile(s_scale, len(lags))
+            F_list = [delay_embed(S, lags) for S in S_list]
+            cols = None
+        else:  # S_list holds every key the map reads (d_in columns)
+            F_list, f_scale, cols = _mapped_features(fmap, S_list, lags)
+        # d_f: columns of φ; d_p: those the primitives (and the segmentation) use
+        d_f = F_list[0].shape[1]
+        d_p = d_f if cols is None else len(cols)
+        if given is None and n_total < 3 * (d_p + d_a):
+            raise PrimordialError(
+                f"{n_total} steps are too few for {d_p} features and {d_a} actions; record at "
+                f"least {3 * (d_p + d_a)} (better: tens of steps per parameter)."
+            )
         if np.all(a_const):
             raise PrimordialError("every action channel is constant: nothing to learn.")
-        f_scale = np.tile(s_scale, len(lags))
-        F_list = [delay_embed(S, lags) for S in S_list]
-        window = default_window(d_f) if self.window is None else int(self.window)
-        if window <= d_f + 1:
-            raise PrimordialError(f"window={window} must exceed d_f + 1 = {d_f + 1}.")
+        window = default_window(d_p) if self.window is None else int(self.window)
+        if window <= d_p + 1:
+            raise PrimordialError(f"window={window} must exceed d_f + 1 = {d_p + 1}.")
         if self.switch_penalty == "bic":
             penalty = float(np.log(n_total))
         else:
@@ -145,11 +188,11 @@ class SkillExtractor:
             if not np.isfinite(penalty) or penalty < 0:
                 raise PrimordialError(f"switch_penalty={self.switch_penalty!r}: use >= 0 or 'bic'.")
         if given is None:
-            scale = np.concatenate([f_scale, a_scale])
-            Xts = [np.concatenate([np.concatenate([F, A], 1) / scale,
-                                   np.ones((F.shape[0], 1))], 1)
+            scale = np.concatenate([f_scale if cols is None else f_scale[cols], a_scale])
+            Xts = [np.concatenate([np.concatenate([F if cols is None else F[:, cols], A], 1)
+                                   / scale, np.ones((F.shape[0], 1))], 1)
                    for F, A in zip(F_list, A_list, strict=True)]
-            z_list, _, inliers, seg_diag = segment(Xts, d_f, window, penalty, self.max_iter)
+            z_list, _, inliers, seg_diag = segment(Xts, d_p, window, penalty, self.max_iter)
             names: list[str | None] = [None] * (max(int(z.max()) for z in z_list) + 1)
         else:
             z_list, names = given
@@ -159,10 +202,12 @@ class SkillExtractor:
         k = len(names)
         Fc, Ac = np.concatenate(F_list), np.concatenate(A_list)
         zc = np.where(np.concatenate(inliers), np.concatenate(z_list), -1)
-        layout = {"lags": lags, "obs_keys": keys, "obs_dims": dims, "d_s": d_s}
-        rank = resolve_rank(self.rank, d_f)
-        gate_cols = _gate_columns(self.gate_keys, keys, dims, d_s, len(lags))
-        prims = [fit_primitive(Fc[zc == c], Ac[zc == c], f_scale, a_scale, rank=rank, **layout)
+        layout = {"lags": lags, "obs_keys": keys, "obs_dims": dims, "d_s": d_s,
+                  "feature_map": fmap}
+        rank = resolve_rank(self.rank, d_p)
+        fit_kw = {"rank": rank, "fit": fit_kind, "ridge": ridge, "columns": cols}
+        gate_cols = _gate_columns(self.gate_keys, keys, dims, d_s, len(lags), fmap)
+        prims = [fit_primitive(Fc[zc == c], Ac[zc == c], f_scale, a_scale, **fit_kw, **layout)
                  for c in range(k)]
         for p, name in zip(prims, names, strict=True):
             p.name = name
@@ -171,7 +216,7 @@ class SkillExtractor:
         folds = (NOVELTY_FOLDS if self.novelty_folds is None else int(self.novelty_folds)) \
             if given is not None else 0
         held = (_held_out_scores(F_list, A_list, z_list, k, folds, f_scale, a_scale,
-                                 dict(layout, rank=rank))
+                                 dict(layout, **fit_kw))
                 if folds >= 2 and len(S_list) >= folds else None)
         seq_own = held if held is not None else [
             _own_scores(prims, F, A, z) for F, A, z in zip(F_list, A_list, z_list, strict=True)]
@@ -188,15 +233,19 @@ class SkillExtractor:
         self.library_ = PrimitiveLibrary(
             prims, obs_keys=None if keys is None else list(keys), obs_dims=dims, lags=lags,
             feature_scale=f_scale, action_scale=a_scale, thresholds=tau, switch_penalty=penalty,
-            window=window, novelty_penalty=nov_pen, gate_model=gate,
+            window=window, novelty_penalty=nov_pen, gate_model=gate, feature_map=fmap,
             metadata={"n_steps": n_total, "n_sequences": len(S_list),
                       "supervised": given is not None, "rank": self.rank,
-                      "gate_keys": None if self.gate_keys is None else list(self.gate_keys)},
+                      "gate_keys": None if self.gate_keys is None else list(self.gate_keys),
+                      "fit": fit_kind, "ridge": ridge},
         )
         self.labels_ = z_list
         self.diagnostics_ = {
             "n_primitives": k,
-            "channel_scale": {"observations": s_scale, "actions": a_scale},
+            "channel_scale": {"observations": s_scale, "actions": a_scale,
+                              "features": f_scale},
+            "feature_map": None if fmap is None else fmap.describe(lags),
+            "fit": fit_kind,
             "constant_channels": {"observations": np.flatnonzero(s_const).tolist(),
                                   "actions": np.flatnonzero(a_const).tolist()},
             "segmentation": seg_diag,
@@ -253,9 +302,48 @@ def _held_out_scores(F_list: Sequence[np.ndarray], A_list: Sequence[np.ndarray],
     return out
 
 
+def _demonstrations(observations: Any, actions: Any, obs_keys: Sequence[str] | None,
+                    spec: FeatureMap) -> tuple[list[np.ndarray], list[np.ndarray],
+                                               tuple[str, ...] | None, tuple[int, ...] | None,
+                                               FeatureMap | None]:
+    """``([S_i (T_i, d_s)], [A_i], obs_keys, obs_dims, map)``; with hinges/traces each ``S_i``
+    holds every key the bound map reads (``(T_i, d_in)``, obs keys first) and ``d_s``
+    columns are ``S_i[:, :d_s]``; ``map`` is ``None`` without hinges and traces."""
+    if spec.is_identity:
+        return (*as_demonstrations(observations, actions, obs_keys), None)
+    avail = observation_dims(observations, actions)
+    if avail is None:
+        as_demonstrations(observations, actions, obs_keys)  # malformed input: its own error
+        raise PrimordialError("hinges and traces name observation keys: they need dict "
+                              "observations (a Gymnasium Dict space, recorded episodes), not "
+                              "flat arrays.")
+    keys = tuple(sorted(avail)) if obs_keys is None else tuple(obs_keys)
+    fmap = spec.bind(keys, avail)
+    S_in, A_list, _, in_dims = as_demonstrations(observations, actions, fmap.input_keys)
+    if in_dims != fmap.input_dims:
+        fmap = spec.bind(keys, dict(zip(fmap.input_keys, in_dims, strict=True)))
+    return S_in, A_list, fmap.obs_keys, fmap.input_dims[:len(keys)], fmap
+
+
+def _mapped_features(fmap: FeatureMap, S_in: Sequence[np.ndarray], lags: Sequence[int]
+                     ) -> tuple[list[np.ndarray], np.ndarray, list[int] | None]:
+    """``([Φ_i (T_i, d_f)], σ_φ (d_f,), primitive columns or None = all)``: step features ``X``
+    scaled per column (the same ``σ`` at every delay), traces ``Y`` per column."""
+    X = [fmap.step_features(S) for S in S_in]
+    Y = [fmap.trace_features(S) for S in S_in]
+    x_scale = robust_scale(np.concatenate(X))[0]
+    y_scale = robust_scale(np.concatenate(Y))[0] if fmap.d_y else np.zeros(0)
+    f_scale = np.concatenate([np.tile(x_scale, len(lags)), y_scale])
+    F = [np.concatenate([delay_embed(x, lags), y], axis=1) for x, y in zip(X, Y, strict=True)]
+    cols = fmap.primitive_columns(lags)
+    return F, f_scale, None if len(cols) == f_scale.size else cols
+
+
 def _gate_columns(gate_keys: Sequence[str] | None, keys: Sequence[str] | None,
-                  dims: Sequence[int] | None, d_s: int, n_lags: int) -> list[int] | None:
-    """Columns ``J`` of ``φ = [s_(t-l)]`` (``n_lags`` blocks of ``d_s``) holding ``gate_keys``."""
+                  dims: Sequence[int] | None, d_s: int, n_lags: int,
+                  fmap: FeatureMap | None = None) -> list[int] | None:
+    """Columns ``J`` of ``φ`` holding ``gate_keys``: without a feature map ``n_lags`` blocks of
+    ``d_s``; with one, :meth:`primordial.features.FeatureMap.gate_columns`."""
     if gate_keys is None:
         return None
     if isinstance(gate_keys, str) or not gate_keys:
@@ -264,6 +352,13 @@ def _gate_columns(gate_keys: Sequence[str] | None, keys: Sequence[str] | None,
     if keys is None:
         raise PrimordialError("gate_keys needs dict observations (keys to choose from); the "
                               "demonstrations are flat arrays.")
+    if fmap is not None:
+        return fmap.gate_columns(gate_keys, range(n_lags))
+    traced = [g for g in gate_keys if isinstance(g, str) and g.startswith(TRACE_PREFIX)]
+    if traced:
+        raise PrimordialError(f"gate_keys {traced}: the extractor has no traces; add "
+                              "traces={KEY: [taus]} (e.g. traces={'bump': [10, 40]}) or gate on "
+                              "the keys themselves.")
     offsets = dict(zip(keys, np.cumsum([0, *dims[:-1]]).tolist(), strict=True))
     unknown = [g for g in gate_keys if g not in offsets]
     if unknown:

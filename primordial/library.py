@@ -3,7 +3,7 @@
 File format (JSON, UTF-8)::
 
     {
-      "format": "sfm-toolkit/primitives", "version": 2,
+      "format": "sfm-toolkit/primitives", "version": 3,
       "obs_keys": ["gauges", ...] | null,  "obs_dims": [6, ...] | null,   # dict flattening
       "d_s": 8, "d_a": 6, "lags": [0],                                    # φ = [s_(t-l)]
       "feature_scale": [...], "action_scale": [...],                      # σ_φ (d_f,), σ_a (d_a,)
@@ -12,12 +12,17 @@ File format (JSON, UTF-8)::
       "primitives": [{"K": ..., "b": ..., "residual_cov": ..., "name": "press" | null, ...}],
       "gate": {"means": ..., "covs": ..., "log_prior": ..., "stay": ..., "scale": ...,
                "features": [...] | null} | null,                        # J: the gate's columns
+      "feature_map": {"hinges": {...}, "traces": {...}, "obs_keys": [...],
+                      "input_keys": [...], "input_dims": [...]} | null,  # FeatureMap
       "metadata": {...}
     }
 
-Versions: 2 added ``novelty_penalty`` (required) and each primitive's ``name``. Version 1 files
-load with ``novelty_penalty`` (if absent) defaulting to ``switch_penalty / d_a`` (the novelty DP's
-penalty before it was calibrated) and unnamed primitives; other versions are refused. The
+Versions: 3 added ``feature_map`` (required; ``null``: ``φ`` is the delay embedding of the
+observations, as in every older file; otherwise :class:`primordial.features.FeatureMap`, and
+``d_f = L d_x + d_y``). 2 added ``novelty_penalty`` (required) and each primitive's ``name``.
+Version 1 files load with ``novelty_penalty`` (if absent) defaulting to ``switch_penalty / d_a``
+(the novelty DP's penalty before it was calibrated) and unnamed primitives; other versions are
+refused. The
 gate's optional ``features`` (the columns of ``φ`` it reads, ``SkillExtractor(gate_keys=...)``)
 defaults to all columns, so version-2 files without it read as before.
 """
@@ -33,6 +38,7 @@ import numpy as np
 
 from primordial.data import delay_embed, flatten_observations
 from primordial.exceptions import PrimitiveFileError, PrimordialError
+from primordial.features import FeatureMap
 from primordial.gate import ObservationGate
 from primordial.primitive import Primitive
 from primordial.recognition import Segmentation, recognize_features
@@ -40,9 +46,9 @@ from primordial.recognition import Segmentation, recognize_features
 __all__ = ["PrimitiveLibrary", "FORMAT", "VERSION"]
 
 FORMAT = "sfm-toolkit/primitives"
-VERSION = 2
+VERSION = 3
 #: Versions :meth:`PrimitiveLibrary.from_dict` reads (older ones with their documented defaults).
-READABLE_VERSIONS = (1, 2)
+READABLE_VERSIONS = (1, 2, 3)
 
 
 def _jsonable(obj: Any) -> Any:
@@ -67,7 +73,10 @@ class PrimitiveLibrary:
     flattening, ``None`` for flat arrays), ``d_s``, ``d_a``, ``lags``, ``feature_scale (d_f,)``,
     ``action_scale (d_a,)``, ``thresholds (K,)`` (novelty ``τ_k``), ``switch_penalty`` (``λ``),
     ``window`` (``w``), ``novelty_penalty`` (``λ_n``), ``gate_model`` (:class:`ObservationGate`
-    or ``None``), ``metadata``.
+    or ``None``), ``feature_map`` (:class:`primordial.features.FeatureMap` or ``None``: the
+    delay embedding of the observations), ``metadata``. ``d_f``: features per step;
+    ``input_keys``/``input_dims``: every observation key read (``obs_keys``, then keys only
+    traced for the gate).
     """
 
     def __init__(
@@ -85,6 +94,7 @@ class PrimitiveLibrary:
         novelty_penalty: float | None = None,
         gate_model: ObservationGate | None = None,
         metadata: Mapping[str, Any] | None = None,
+        feature_map: FeatureMap | None = None,
     ) -> None:
         self.primitives = list(primitives)
         if not self.primitives:
@@ -103,15 +113,44 @@ class PrimitiveLibrary:
                                 else float(novelty_penalty))
         self.gate_model = gate_model
         self.metadata = dict(metadata or {})
+        self.feature_map = feature_map
         self._validate()
 
+    @property
+    def d_f(self) -> int:
+        """Features per step: ``L d_s``, or ``L d_x + d_y`` with a feature map."""
+        fm = self.feature_map
+        return self.d_s * len(self.lags) if fm is None else fm.n_features(self.lags)
+
+    @property
+    def input_keys(self) -> tuple[str, ...] | None:
+        """Every observation key the library reads (``obs_keys`` then gate-only trace keys)."""
+        return self.obs_keys if self.feature_map is None else self.feature_map.input_keys
+
+    @property
+    def input_dims(self) -> tuple[int, ...] | None:
+        return self.obs_dims if self.feature_map is None else self.feature_map.input_dims
+
     def _validate(self) -> None:
-        d_f = self.d_s * len(self.lags)
+        d_f = self.d_f
+        fm = self.feature_map
+        if fm is not None and (not fm.bound or fm.obs_keys != self.obs_keys
+                               or fm.input_dims[:len(fm.obs_keys)] != self.obs_dims):
+            raise PrimordialError(
+                f"the feature map ({fm.describe()}) does not describe the library's obs_keys "
+                f"{self.obs_keys} / obs_dims {self.obs_dims}; bind it to them."
+            )
         for k, p in enumerate(self.primitives):
             if p.K_.shape != (self.d_a, d_f) or p.lags != self.lags:
                 raise PrimordialError(
                     f"primitive {k} has K {p.K_.shape} and lags {p.lags}; the library has "
-                    f"d_a={self.d_a}, d_f={d_f} (d_s={self.d_s} x {len(self.lags)} lags)."
+                    f"d_a={self.d_a}, d_f={d_f} (d_s={self.d_s} x {len(self.lags)} lags"
+                    + ("" if fm is None else f", {fm.describe(self.lags)}") + ")."
+                )
+            if p.feature_map != fm:
+                raise PrimordialError(
+                    f"primitive {k} has feature map {p.feature_map!r}; the library's is "
+                    f"{fm!r}: every primitive must read the library's features."
                 )
         if self.obs_dims is not None and (self.obs_keys is None or len(self.obs_keys) != len(
                 self.obs_dims) or sum(self.obs_dims) != self.d_s):
@@ -151,7 +190,14 @@ class PrimitiveLibrary:
 
     # -- features and scores ---------------------------------------------------------------
     def features(self, observations: Any) -> np.ndarray:
-        """``Φ (T, d_f)`` of one observation sequence (dict of ``(T, ...)`` or ``(T, d_s)``)."""
+        """``Φ (T, d_f)`` of one observation sequence (dict of ``(T, ...)`` or ``(T, d_s)``;
+        with a feature map the dict holds every key of ``input_keys``, and ``Φ`` is its
+        transform, traces started at the sequence's first step)."""
+        if self.feature_map is not None:
+            S = self.feature_map.flatten(observations)
+            if not np.all(np.isfinite(S)):
+                raise PrimordialError("observations contain NaN/inf; repair or drop those steps.")
+            return self.feature_map.transform(S, self.lags)
         S = flatten_observations(observations, self.obs_keys, self.obs_dims, "observations")
         if S.shape[1] != self.d_s:
             raise PrimordialError(
@@ -247,6 +293,7 @@ class PrimitiveLibrary:
             "novelty_penalty": self.novelty_penalty,
             "primitives": [p.to_dict() for p in self.primitives],
             "gate": None if self.gate_model is None else self.gate_model.to_dict(),
+            "feature_map": None if self.feature_map is None else self.feature_map.to_dict(),
             "metadata": _jsonable(self.metadata),
         }
 
@@ -283,6 +330,8 @@ class PrimitiveLibrary:
                 "thresholds", "switch_penalty", "window", "primitives", "gate"]
         if version >= 2:
             need.append("novelty_penalty")
+        if version >= 3:
+            need.append("feature_map")
         missing = [k for k in need if k not in data]
         if missing:
             raise PrimitiveFileError(f"{source} lacks {missing}: the file is incomplete; "
@@ -292,13 +341,15 @@ class PrimitiveLibrary:
                                  not all(isinstance(k, str) for k in keys)):
             raise PrimitiveFileError(f"{source}: obs_keys must be a list of strings, got {keys!r}.")
         try:
-            prims = [Primitive.from_dict(p) for p in data["primitives"]]
+            fm_data = data.get("feature_map")
+            fm = None if fm_data is None else FeatureMap.from_dict(fm_data)
+            prims = [Primitive.from_dict(p, feature_map=fm) for p in data["primitives"]]
             gate = None if data["gate"] is None else ObservationGate.from_dict(data["gate"])
             lib = cls(prims, obs_keys=keys, obs_dims=data["obs_dims"], lags=data["lags"],
                       feature_scale=data["feature_scale"], action_scale=data["action_scale"],
                       thresholds=data["thresholds"], switch_penalty=data["switch_penalty"],
                       window=data["window"], novelty_penalty=data.get("novelty_penalty"),
-                      gate_model=gate, metadata=data.get("metadata"))
+                      gate_model=gate, metadata=data.get("metadata"), feature_map=fm)
         except (KeyError, TypeError, ValueError, np.linalg.LinAlgError) as exc:
             raise PrimitiveFileError(
                 f"{source} is inconsistent ({type(exc).__name__}: {exc}); re-extract or re-save "

@@ -1,11 +1,13 @@
 """``LibraryPolicy``: a primitive library acting on an environment's own observations.
 
 At each step, per environment of a (possibly vectorised) batch: flatten the dict observation by
-the library's ``obs_keys``, push it into a history buffer of ``max(lags) + 1`` observations (filled
-with the first observation after a reset, as in training), build ``φ``, update the gate's forward
-filter, and act with the most probable primitive: ``a = K_k φ + b_k``, clipped to a finite
-``Box`` action space. Spaces are duck-typed (``.spaces`` for Dict, ``.shape``/``.low``/``.high``
-for Box): :mod:`primordial` does not import Gymnasium.
+the library's ``input_keys`` (its ``obs_keys``, then keys traced for the gate only), push its step
+features into a history buffer of ``max(lags) + 1`` (filled with the first after a reset, as in
+training) and update the traces (zero before a reset's first step; both by
+:class:`primordial.features.OnlineFeatures`), build ``φ``, update the gate's forward filter, and
+act with the most probable primitive: ``a = K_k φ + b_k``, clipped to a finite ``Box`` action
+space. A change of the batch size resets every environment. Spaces are duck-typed (``.spaces``
+for Dict, ``.shape``/``.low``/``.high`` for Box): :mod:`primordial` does not import Gymnasium.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from primordial.exceptions import ObservationSpaceError
+from primordial.features import OnlineFeatures
 
 __all__ = ["LibraryPolicy"]
 
@@ -51,7 +54,8 @@ class LibraryPolicy:
             low = np.asarray(getattr(action_space, "low", -np.inf), float).reshape(-1)
             high = np.asarray(getattr(action_space, "high", np.inf), float).reshape(-1)
             self._low, self._high = low, high
-        self._hist: np.ndarray | None = None
+        d_in = library.d_s if library.input_dims is None else sum(library.input_dims)
+        self._features = OnlineFeatures(library.feature_map, library.lags, d_in)
         self._alpha: np.ndarray | None = None
         self.last_primitive = np.zeros(0, dtype=int)
 
@@ -75,14 +79,16 @@ class LibraryPolicy:
                 f"the library needs a Dict observation space with keys {list(lib.obs_keys)}; "
                 f"the env has {space}."
             )
-        missing = [k for k in lib.obs_keys if k not in spaces]
+        missing = [k for k in lib.input_keys if k not in spaces]
         if missing:
+            traced = [k for k in missing if k not in lib.obs_keys]
             raise ObservationSpaceError(
                 f"the env's observation space lacks key(s) {missing} (it has {sorted(spaces)}); "
-                f"the library was extracted with obs_keys={list(lib.obs_keys)}."
+                f"the library was extracted with obs_keys={list(lib.obs_keys)}"
+                + (f" and traces {traced} for its gate" if traced else "") + "."
             )
         self._shapes = {}
-        for key, dim in zip(lib.obs_keys, lib.obs_dims, strict=True):
+        for key, dim in zip(lib.input_keys, lib.input_dims, strict=True):
             shape, size = _shape_size(spaces[key])
             if size != dim:
                 raise ObservationSpaceError(
@@ -103,7 +109,7 @@ class LibraryPolicy:
                 f"{type(obs).__name__}."
             )
         cols = []
-        for key, dim in zip(lib.obs_keys, lib.obs_dims, strict=True):
+        for key, dim in zip(lib.input_keys, lib.input_dims, strict=True):
             if key not in obs:
                 raise ObservationSpaceError(f"observation has no key {key!r} (has {sorted(obs)}).")
             v = np.asarray(obs[key], dtype=np.float64)
@@ -113,15 +119,16 @@ class LibraryPolicy:
         if len({c.shape[0] for c in cols}) != 1:
             raise ObservationSpaceError("observation keys have different batch sizes.")
         x = np.concatenate(cols, axis=1)
-        if x.shape[1] != lib.d_s:
+        d_in = sum(lib.input_dims)
+        if x.shape[1] != d_in:
             raise ObservationSpaceError(
-                f"observation flattens to {x.shape[1]} values per env; expected {lib.d_s}."
+                f"observation flattens to {x.shape[1]} values per env; expected {d_in}."
             )
         return x
 
     def reset(self) -> None:
-        """Forget the history and the gate state of every environment."""
-        self._hist = None
+        """Forget the history, the traces and the gate state of every environment."""
+        self._features.reset()
         self._alpha = None
 
     def predict(self, obs: Any, state: Any = None, episode_start: Any = None,
@@ -131,26 +138,17 @@ class LibraryPolicy:
         single = not isinstance(obs, Mapping) and np.ndim(obs) <= 1 if lib.obs_keys is None \
             else all(np.asarray(obs[k]).shape == (self._shapes or {}).get(k, (-1,))
                      or (self._shapes is None and np.ndim(obs[k]) <= 1)
-                     for k in lib.obs_keys if isinstance(obs, Mapping) and k in obs)
+                     for k in lib.input_keys if isinstance(obs, Mapping) and k in obs)
         x = self._flatten(obs)
         B = x.shape[0]
-        depth = max(lib.lags) + 1
-        start = np.zeros(B, dtype=bool) if episode_start is None else np.broadcast_to(
-            np.asarray(episode_start, dtype=bool).reshape(-1), (B,)).copy()
-        if self._hist is None or self._hist.shape[0] != B:
-            self._hist = np.repeat(x[:, None, :], depth, axis=1)
-            self._alpha = None
-            start[:] = True
-        else:
-            self._hist[:, 1:] = self._hist[:, :-1].copy()
-            self._hist[:, 0] = x
-            self._hist[start] = x[start][:, None, :]
-        F = np.concatenate([self._hist[:, lag] for lag in lib.lags], axis=1)
+        F, start = self._features.step(x, episode_start)
         gate = lib.gate_model
         if gate is None:
             z = np.zeros(B, dtype=int)
         else:
             prev = self._alpha
+            if prev is not None and prev.shape[0] != B:
+                prev = None
             if prev is not None and start.any():
                 prev = prev.copy()
                 prev[start] = gate.log_prior

@@ -1,8 +1,10 @@
 """``Primitive``: a linear sensorimotor map ``a = K φ + b`` fitted by total least squares.
 
 Symbols: features ``φ (d_f,)`` (the observation ``s (d_s,)`` and its delayed copies, see
-:mod:`primordial.data`), action ``a (d_a,)``, controller ``K (d_a, d_f)``, offset ``b (d_a,)``,
-residual covariance ``Σ (d_a, d_a)``. All in the units of the inputs.
+:mod:`primordial.data`; with a :class:`primordial.features.FeatureMap`, hinge expansions of
+``s`` and its delayed copies followed by traces), action ``a (d_a,)``, controller
+``K (d_a, d_f)``, offset ``b (d_a,)``, residual covariance ``Σ (d_a, d_a)``. All in the units of
+the inputs.
 
 The fit (:func:`fit_primitive`) stacks channel-scaled ``x = [φ / σ_φ; a / σ_a] (p = d_f + d_a,)``,
 centres it and takes the top-``r`` right singular vectors ``V_r = [V_φ; V_a] (p, r)`` from
@@ -12,6 +14,9 @@ centres it and takes the top-``r`` right singular vectors ``V_r = [V_φ; V_a] (p
 ``range(D_φ V_φ)`` are determined: ``K`` is zero on their complement (the minimum-norm choice in
 scaled units) and ``excited_directions_`` reports them. The rank ``r`` is the largest
 singular-value gap among the first ``d_f`` (the action block adds no dimension of its own).
+
+``fit="ls"`` fits by ridge least squares instead (errors in the actions only,
+:mod:`primordial.least_squares`), the limit of TLS for exact features.
 """
 
 from __future__ import annotations
@@ -26,8 +31,14 @@ import numpy as np
 from calibration.factorization import choose_rank, factorize, gram_moments
 from primordial.data import delay_embed, flatten_observations
 from primordial.exceptions import PrimordialError
+from primordial.features import FeatureMap, OnlineFeatures
+from primordial.least_squares import RIDGE, check_ridge, fit_least_squares
 
-__all__ = ["Primitive", "fit_primitive", "tls_from_moments", "resolve_rank", "COV_FLOOR"]
+__all__ = ["Primitive", "fit_primitive", "tls_from_moments", "resolve_rank", "check_fit",
+           "COV_FLOOR", "FITS"]
+
+#: The final fits of a primitive: total least squares (default) or ridge least squares.
+FITS = ("tls", "ls")
 
 #: Floor on the residual variance in scaled units (channel spread = 1), so noise-free data stay
 #: well-posed for Mahalanobis scores.
@@ -53,6 +64,15 @@ def resolve_rank(rank: int | str | None, d_f: int) -> int | None:
         return int(rank)
     raise PrimordialError(f"rank={rank!r}: use None (the singular-value gap), 'full' or an int "
                           f"in 1..d_f = 1..{d_f}.")
+
+
+def check_fit(fit: Any, ridge: Any = RIDGE) -> tuple[str, float]:
+    """``(fit, λ)`` validated: ``fit`` in :data:`FITS`, ``ridge`` finite and ``>= 0``."""
+    if not isinstance(fit, str) or fit not in FITS:
+        raise PrimordialError(f"fit={fit!r}: use 'tls' (total least squares, errors in features "
+                              "and actions) or 'ls' (ridge least squares, errors in the actions "
+                              "only: exact features such as simulated range sensors).")
+    return fit, check_ridge(ridge)
 
 
 def tls_from_moments(
@@ -118,6 +138,9 @@ def fit_primitive(
     action_scale: np.ndarray,
     noise_weighting: bool = True,
     rank: int | str | None = None,
+    fit: str = "tls",
+    ridge: float = RIDGE,
+    columns: Sequence[int] | None = None,
     **layout: Any,
 ) -> Primitive:
     """Fit one primitive on its steps: ``F (n, d_f)``, ``A (n, d_a)`` in input units.
@@ -129,11 +152,37 @@ def fit_primitive(
     ``1..d_f`` or ``"full"`` (``r = min(d_f, n - 1)``: every feature direction the steps span, for
     exact full-rank features without a gap, e.g. range sensors); a rank whose feature block is
     not a graph over the features is still lowered (``MIN_GRAPH_SV``);
-    ``layout`` (lags, obs_keys, obs_dims, d_s) is passed to :class:`Primitive`.
+    ``fit``: ``"tls"`` (the above) or ``"ls"`` (ridge least squares with penalty ``ridge`` = ``λ``
+    per step on the scaled features, :func:`primordial.least_squares.fit_least_squares`; ``rank``
+    and ``noise_weighting`` do not apply);
+    ``columns``: the columns of ``F`` the primitive may use (default all); the others (e.g.
+    gate-only traces) get zero gain, the fit sees only these;
+    ``layout`` (lags, obs_keys, obs_dims, d_s, feature_map) is passed to :class:`Primitive`.
     """
     n, d_f = F.shape
     if n < 3:
         raise PrimordialError(f"a primitive needs at least 3 steps, got {n}.")
+    fit, ridge = check_fit(fit, ridge)
+    if columns is not None:
+        cols = np.asarray(columns, dtype=int).reshape(-1)
+        if (cols.size == 0 or np.any(cols < 0) or np.any(cols >= d_f)
+                or len(set(cols.tolist())) != cols.size):
+            raise PrimordialError(f"columns {cols.tolist()}: give distinct indices in "
+                                  f"0..{d_f - 1}.")
+        sub = fit_primitive(F[:, cols], A, feature_scale[cols], action_scale, noise_weighting,
+                            rank, fit, ridge)
+        K = np.zeros((sub.d_a, d_f))
+        K[:, cols] = sub.K_
+        E = np.zeros((sub.excited_directions_.shape[0], d_f))
+        E[:, cols] = sub.excited_directions_
+        return Primitive(K, sub.b_, sub.residual_cov_, excited_directions=E, rank=sub.rank_,
+                         singular_values=sub.singular_values_, gap=sub.gap_, n_samples=n,
+                         noise_std=sub.noise_std_, **layout)
+    if fit == "ls":
+        res = fit_least_squares(F, A, feature_scale, action_scale, ridge, COV_FLOOR)
+        return Primitive(res["K"], res["b"], res["cov"], excited_directions=res["excited"],
+                         rank=res["rank"], singular_values=res["singular_values"], n_samples=n,
+                         noise_std=res["noise_std"], **layout)
     scale = np.concatenate([feature_scale, action_scale])
     X = np.concatenate([F, A], axis=1)
     # centre directly (not through the Gram, whose cancellation would give a constant channel a
@@ -180,7 +229,8 @@ class Primitive:
 
     Attributes
     ----------
-    K_: ``(d_a, d_f)``; with ``lags=(0,)`` ``d_f = d_s``, else one ``d_s`` block per delay.
+    K_: ``(d_a, d_f)``; with ``lags=(0,)`` ``d_f = d_s``, else one ``d_s`` block per delay; with a
+        ``feature_map`` ``d_f = L d_x + d_y`` (:mod:`primordial.features`).
     b_: ``(d_a,)``.
     residual_cov_: ``Σ (d_a, d_a)`` of ``a - K φ - b`` on the training steps.
     residual_rms_: ``(d_a,)``, ``sqrt(diag Σ)``.
@@ -190,6 +240,9 @@ class Primitive:
     n_samples_, noise_std_ (per scaled channel, from the discarded singular values).
     name: the label the primitive was fitted on (``SkillExtractor.fit(..., labels=...)``), or
         ``None`` (unsupervised).
+    feature_map: the :class:`primordial.features.FeatureMap` (bound) that turns observations
+        into ``φ``, or ``None`` (``φ`` = the delay embedding of ``s``). Not part of
+        :meth:`to_dict` (the library file keeps it once); pass it to :meth:`from_dict`.
     """
 
     def __init__(
@@ -209,6 +262,7 @@ class Primitive:
         n_samples: int = 0,
         noise_std: float = float("nan"),
         name: str | None = None,
+        feature_map: FeatureMap | None = None,
     ) -> None:
         self.name = None if name is None else str(name)
         self.K_ = np.array(K, dtype=np.float64)
@@ -216,15 +270,33 @@ class Primitive:
         self.residual_cov_ = np.array(residual_cov, dtype=np.float64)
         d_a, d_f = self.K_.shape
         self.lags = tuple(int(v) for v in lags)
+        fm = self.feature_map = feature_map
+        if fm is not None and not fm.bound:
+            raise PrimordialError("feature_map has no layout; bind(obs_keys, dims) it first.")
+        if fm is not None:
+            obs_keys = fm.obs_keys if obs_keys is None else obs_keys
+            obs_dims = fm.input_dims[:len(fm.obs_keys)] if obs_dims is None else obs_dims
         self.obs_keys = None if obs_keys is None else tuple(obs_keys)
         self.obs_dims = None if obs_dims is None else tuple(int(v) for v in obs_dims)
+        if fm is not None and (self.obs_keys != fm.obs_keys
+                               or self.obs_dims != fm.input_dims[:len(fm.obs_keys)]):
+            raise PrimordialError(f"obs_keys {self.obs_keys} / obs_dims {self.obs_dims} differ "
+                                  f"from the feature map's {fm.obs_keys} / "
+                                  f"{fm.input_dims[:len(fm.obs_keys)]}.")
+        if fm is not None and d_s is None:
+            d_s = sum(self.obs_dims)
         self.d_s = d_f // len(self.lags) if d_s is None else int(d_s)
         if self.b_.shape != (d_a,) or self.residual_cov_.shape != (d_a, d_a):
             raise PrimordialError(
                 f"K {self.K_.shape}, b {self.b_.shape} and residual_cov "
                 f"{self.residual_cov_.shape} do not match: expected (d_a, d_f), (d_a,), (d_a, d_a)."
             )
-        if self.d_s * len(self.lags) != d_f:
+        if fm is not None and fm.n_features(self.lags) != d_f:
+            raise PrimordialError(
+                f"K has {d_f} columns but the feature map gives {fm.n_features(self.lags)} "
+                f"features with {len(self.lags)} lags ({fm.describe(self.lags)})."
+            )
+        if fm is None and self.d_s * len(self.lags) != d_f:
             raise PrimordialError(
                 f"K has {d_f} columns but d_s={self.d_s} with {len(self.lags)} lags needs "
                 f"{self.d_s * len(self.lags)}."
@@ -240,6 +312,7 @@ class Primitive:
         self.n_samples_ = int(n_samples)
         self.noise_std_ = float(noise_std)
         self._history: deque | None = None
+        self._online: OnlineFeatures | None = None
         self._chol = np.linalg.cholesky(self.residual_cov_)
 
     @property
@@ -261,7 +334,10 @@ class Primitive:
 
     # -- features ---------------------------------------------------------------------------
     def features(self, observations: Any) -> np.ndarray:
-        """``Φ (T, d_f)`` of one observation sequence (dict of ``(T, ...)`` or ``(T, d_s)``)."""
+        """``Φ (T, d_f)`` of one observation sequence (dict of ``(T, ...)`` or ``(T, d_s)``;
+        with a feature map, every key it reads, or ``(T, d_in)``)."""
+        if self.feature_map is not None:
+            return self.feature_map.transform(observations, self.lags)
         S = flatten_observations(observations, self.obs_keys, self.obs_dims, "observations")
         if S.shape[1] != self.d_s:
             raise PrimordialError(
@@ -286,9 +362,11 @@ class Primitive:
 
     def _is_single(self, obs: Any) -> bool:
         if isinstance(obs, Mapping):
-            dims = self.obs_dims or ()
+            fm = self.feature_map
+            keys, dims = ((fm.input_keys, fm.input_dims) if fm is not None
+                          else (self.obs_keys or (), self.obs_dims or ()))
             return all(np.ndim(obs[k]) <= 1 and np.size(obs[k]) == d
-                       for k, d in zip(self.obs_keys or (), dims, strict=False))
+                       for k, d in zip(keys, dims, strict=False) if k in obs)
         return np.ndim(obs) == 1
 
     def predict(
@@ -303,11 +381,22 @@ class Primitive:
 
         A single observation goes through a history buffer of the last ``max(lags)``
         observations (reset by a truthy ``episode_start`` and filled with the first observation
-        after a reset); a sequence is delay-embedded on its own. ``deterministic`` is accepted
-        for SB3 compatibility: the primitive's action is its mean.
+        after a reset; with a feature map also the traces, zero before a reset's first step);
+        a sequence is transformed on its own. ``deterministic`` is accepted for SB3
+        compatibility: the primitive's action is its mean.
         """
         if not self._is_single(obs):
             return self.predict_features(self.features(obs)), None
+        fm = self.feature_map
+        if fm is not None:
+            if isinstance(obs, Mapping):
+                obs = {k: np.asarray(obs[k], dtype=np.float64).reshape(1, -1)
+                       for k in fm.input_keys if k in obs}
+            S = fm.flatten(obs, "obs")
+            if self._online is None:
+                self._online = fm.online(self.lags)
+            phi, _ = self._online.step(S, bool(np.any(episode_start)))
+            return self.K_ @ phi[0] + self.b_, None
         if isinstance(obs, Mapping):  # one step: each value (d_k,) becomes a row (1, d_k)
             obs = {k: np.asarray(obs[k], dtype=np.float64).reshape(1, -1)
                    for k in (self.obs_keys or obs)}
@@ -325,6 +414,7 @@ class Primitive:
     def reset(self) -> None:
         """Forget the history buffer (the next single observation starts an episode)."""
         self._history = None
+        self._online = None
 
     # -- serialisation ----------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -346,7 +436,10 @@ class Primitive:
         }
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> Primitive:
+    def from_dict(cls, d: Mapping[str, Any], feature_map: FeatureMap | None = None
+                  ) -> Primitive:
+        """From :meth:`to_dict`; ``feature_map``: the map the primitive was fitted with (kept in
+        the library file, not in the primitive's dict)."""
         def num(v: Any) -> float:
             return float("inf") if v is None else float(v)
 
@@ -356,5 +449,5 @@ class Primitive:
             rank=d["rank"], singular_values=d["singular_values"], gap=num(d["gap"]),
             n_samples=d["n_samples"],
             noise_std=float("nan") if d.get("noise_std") is None else d["noise_std"],
-            name=d.get("name"),
+            name=d.get("name"), feature_map=feature_map,
         )

@@ -21,7 +21,7 @@ def test_save_load_round_trip_gives_identical_predictions(switching, tmp_path):
     lib = switching.lib
     path = lib.save(tmp_path / "skills.json")
     data = json.loads(path.read_text())
-    assert data["format"] == "sfm-toolkit/primitives" and data["version"] == 2
+    assert data["format"] == "sfm-toolkit/primitives" and data["version"] == 3
     back = PrimitiveLibrary.load(path)
     assert len(back) == len(lib) and back.lags == lib.lags
     S, A, _ = switching.novel
@@ -47,8 +47,8 @@ def test_version_1_files_load_with_the_documented_defaults(switching, tmp_path):
     # version 1 files that already carried it keep their value
     back = PrimitiveLibrary.load(_write(tmp_path, old, "v1b.json"))
     assert back.novelty_penalty == lib.novelty_penalty
-    # re-saving writes version 2
-    assert json.loads(back.save(tmp_path / "v2.json").read_text())["version"] == 2
+    # re-saving writes the current version (3)
+    assert json.loads(back.save(tmp_path / "v3.json").read_text())["version"] == 3
 
 
 def test_primitive_names_round_trip(switching, tmp_path):
@@ -72,9 +72,9 @@ def test_bad_files_are_rejected_with_a_remedy(switching, tmp_path):
         PrimitiveLibrary.load(tmp_path / "missing.json")
     with pytest.raises(PrimitiveFileError, match="not valid JSON.*re-save"):
         PrimitiveLibrary.load(_write(tmp_path, json.dumps(good)[:-40]))
-    with pytest.raises(PrimitiveFileError, match="version 3; .*reads versions 1, 2.*newer "
+    with pytest.raises(PrimitiveFileError, match="version 4; .*reads versions 1, 2, 3.*newer "
                        "sfm-toolkit: update this one.*re-extract"):
-        PrimitiveLibrary.load(_write(tmp_path, {**good, "version": 3}))
+        PrimitiveLibrary.load(_write(tmp_path, {**good, "version": 4}))
     for bad_version in ("2", None, 0, True):
         with pytest.raises(PrimitiveFileError, match=f"version {bad_version!r}; .*re-extract"):
             PrimitiveLibrary.load(_write(tmp_path, {**good, "version": bad_version}))
