@@ -44,7 +44,7 @@ from primordial.data import (
 from primordial.exceptions import NotFittedError, PrimordialError
 from primordial.features import TRACE_PREFIX, FeatureMap
 from primordial.gate import ObservationGate
-from primordial.least_squares import RIDGE
+from primordial.least_squares import RIDGE, ridge_units
 from primordial.library import PrimitiveLibrary
 from primordial.primitive import check_fit, fit_primitive, resolve_rank
 from primordial.recognition import (
@@ -95,8 +95,11 @@ class SkillExtractor:
         (:func:`primordial.primitive.fit_primitive`); ``"ls"`` is ridge least squares, errors in
         the actions only, for exact features (simulated range sensors); ``rank`` does not apply.
         Kept as ``fit_method`` (``fit`` is the method).
-    ridge: ``λ`` of ``fit="ls"``: penalty ``λ n ‖B‖²`` on the gains ``B`` of the scaled features
-        (:mod:`primordial.least_squares`), intercept not penalised; ``0``: plain least squares.
+    ridge: ``λ`` of ``fit="ls"``: penalty ``λ n ‖B‖²`` on the gains ``B`` of the features
+        divided by their ranges over the demonstrations (:mod:`primordial.least_squares`: why
+        the range and not the robust spread), intercept not penalised; ``0``: plain least
+        squares. The novelty thresholds, recognition and the gate use the robust spread as
+        with TLS.
 
     Fitted attributes
     -----------------
@@ -206,8 +209,10 @@ class SkillExtractor:
                   "feature_map": fmap}
         rank = resolve_rank(self.rank, d_p)
         fit_kw = {"rank": rank, "fit": fit_kind, "ridge": ridge, "columns": cols}
+        # the ridge's units: each feature's range (module docstring of primordial.least_squares)
+        fit_scale = f_scale if fit_kind == "tls" else ridge_units(Fc)
         gate_cols = _gate_columns(self.gate_keys, keys, dims, d_s, len(lags), fmap)
-        prims = [fit_primitive(Fc[zc == c], Ac[zc == c], f_scale, a_scale, **fit_kw, **layout)
+        prims = [fit_primitive(Fc[zc == c], Ac[zc == c], fit_scale, a_scale, **fit_kw, **layout)
                  for c in range(k)]
         for p, name in zip(prims, names, strict=True):
             p.name = name
@@ -215,7 +220,7 @@ class SkillExtractor:
         cap = float(chi2.ppf(1 - OUTLIER_ALPHA, d_a)) / d_a
         folds = (NOVELTY_FOLDS if self.novelty_folds is None else int(self.novelty_folds)) \
             if given is not None else 0
-        held = (_held_out_scores(F_list, A_list, z_list, k, folds, f_scale, a_scale,
+        held = (_held_out_scores(F_list, A_list, z_list, k, folds, fit_scale, a_scale,
                                  dict(layout, **fit_kw))
                 if folds >= 2 and len(S_list) >= folds else None)
         seq_own = held if held is not None else [

@@ -7,9 +7,24 @@ scaled features ``U = (F - 1 φ̄ᵀ) D_φ⁻¹`` and centred actions ``A_c = A 
     B = argmin ‖A_c - U B‖² + λ n ‖B‖²      (B (d_f, d_a), solved as one least-squares problem)
     K = (D_φ⁻¹ B)ᵀ,   b = ā - K φ̄           (the intercept is not penalised)
 
-so ``λ`` (``ridge``) is the penalty per step in units of the scaled features: a column of unit
-spread is shrunk by ``1/(1 + λ)`` at most. ``λ = 0`` is plain least squares (the minimum-norm
-solution, in scaled units, when the steps do not determine every gain). This is the limit of
+so ``λ`` (``ridge``) is the penalty per step in units of the scaled features. ``λ = 0`` is plain
+least squares (the minimum-norm solution, in scaled units, when the steps do not determine every
+gain).
+
+**The units.** :class:`primordial.SkillExtractor` passes ``σ_φ = ρ``, each feature's *range*
+``max - min`` over all demonstration steps (:func:`ridge_units`), not its robust spread. A column
+of spread ``s`` on the primitive's steps is then shrunk by about ``s² / (s² + λ ρ²)``: a feature
+that is rarely active (a hinge below a close knot, a contact flag, their traces: spread far
+below range) is shrunk strongly, a busy one hardly, and ``λ`` does not depend on the channel's
+units. Hinge values, flags and their traces lie in ``[0, 1]`` with ranges near 1, so this is
+close to the unscaled penalty the Wander prototype used. Dividing by the robust spread instead
+(MAD, or the std when the MAD is 0: tiny for mostly-zero columns) made those columns' penalty
+negligible: on the curated Wander demonstration (hinges at 0.15, 0.3, 0.6 of the ranges, bump
+and stall flags with traces of 10 and 40 steps, ``λ = 1e-3``, 5-fold held-out episodes) the
+196-step ``back`` primitive's held-out action RMS was 0.294 with the robust spread against 0.094
+with the range (0.093 unscaled); cruise 0.213 against 0.207. In closed loop (20 arenas x 5 min,
+arenas 100-119) the two were alike within the arenas' spread (coverage 0.190 / 0.220,
+collisions per minute 2.60 / 2.82, stuck 0.364 / 0.304, robust spread / range). This is the limit of
 TLS when the features are exact (range sensors in simulation): TLS attributes part of the
 action noise to the features and inflates the gains along weakly excited directions.
 The residuals ``R = A - F Kᵀ - 1 bᵀ`` give ``Σ = RᵀR / n`` (plus the floor of
@@ -25,7 +40,7 @@ import numpy as np
 
 from primordial.exceptions import PrimordialError
 
-__all__ = ["fit_least_squares", "check_ridge", "RIDGE"]
+__all__ = ["fit_least_squares", "check_ridge", "ridge_units", "RIDGE"]
 
 #: Default ridge ``λ`` (``SkillExtractor(ridge=)``, ``fit_primitive(ridge=)``).
 RIDGE = 1e-3
@@ -44,6 +59,13 @@ def check_ridge(ridge: Any) -> float:
         raise PrimordialError(f"ridge={ridge!r}: use a finite λ >= 0 (default {RIDGE:g}; "
                               "0 = plain least squares).")
     return lam
+
+
+def ridge_units(F: np.ndarray) -> np.ndarray:
+    """``ρ (d_f,)``: each feature's range ``max - min`` over ``F (n, d_f)`` (1 if constant), the
+    units :class:`primordial.SkillExtractor` penalises the gains in (module docstring)."""
+    r = np.ptp(F, axis=0).astype(np.float64)
+    return np.where(r > 0, r, 1.0)
 
 
 def fit_least_squares(F: np.ndarray, A: np.ndarray, feature_scale: np.ndarray,
