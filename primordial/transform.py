@@ -80,6 +80,16 @@ def _block(prim: Primitive, where: Any, size: int, name: str) -> slice:
     raise PrimordialError(f"{name} must be an observation key or a slice, got {where!r}.")
 
 
+def _check_linear(prim: Primitive) -> None:
+    """Frame and sensor changes act on ``φ`` linearly; hinges and traces of a feature map do
+    not commute with them."""
+    if getattr(prim, "feature_map", None) is not None:
+        raise PrimordialError(
+            "this primitive reads hinge/trace features (a FeatureMap), which a frame or sensor "
+            "change cannot carry linearly; re-extract it from demonstrations in the new set-up."
+        )
+
+
 def _vector_transform(R: np.ndarray, n: int, p: np.ndarray | None, wrench: bool) -> np.ndarray:
     if n == 6:
         return wrench_transform(R, p) if wrench else twist_transform(R, p)
@@ -98,6 +108,7 @@ def change_frame(
 ) -> Primitive:
     """The primitive in frame ``G``: ``obs`` locates the wrench (or force) block of ``s`` by key
     or slice, ``act`` the twist (or velocity) block of ``a``; ``moment_arm`` = ``p``."""
+    _check_linear(prim)
     if obs is None and act is None:
         raise PrimordialError("give obs= (the wrench block) and/or act= (the twist block).")
     T_s = np.eye(prim.d_s)
@@ -139,6 +150,7 @@ def change_sensor(prim: Primitive, cal_a: Any, cal_b: Any, *, obs: str | slice) 
 
     ``cal_a``/``cal_b``: calibrations of the two sensors with the same load axes (``m`` equal).
     """
+    _check_linear(prim)
     C_a, z0_a = _matrix_bias(cal_a, "cal_a")
     C_b, z0_b = _matrix_bias(cal_b, "cal_b")
     sl = _block(prim, obs, prim.d_s, "obs")

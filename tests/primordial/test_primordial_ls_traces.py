@@ -269,3 +269,11 @@ def test_extractor_penalises_gains_in_units_of_each_features_range(demo):
         B = np.linalg.solve(U.T @ U + P, U.T @ Y)
         np.testing.assert_allclose(lib[k].K_, (B[:-1] / rho[:, None]).T, rtol=1e-8, atol=1e-10)
         np.testing.assert_allclose(lib[k].b_, B[-1], rtol=1e-8, atol=1e-10)
+
+
+def test_frame_change_refuses_a_primitive_on_hinge_features(demo):
+    from primordial.transform import change_frame
+
+    p = _extract(demo)[0]
+    with pytest.raises(PrimordialError, match="re-extract"):
+        change_frame(p, np.eye(3), act=slice(0, 2))
