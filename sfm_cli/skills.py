@@ -4,6 +4,8 @@
 
     sfm-skills extract DATASET_ID [DATASET_ID ...] -o skills.json [--obs-keys gauges]
                [--lags auto|D|D1,D2,...] [--use-labels] [--overwrite] [--data-path DIR]
+               [--fit tls|ls] [--ridge LAMBDA] [--rank R|full] [--gate-keys K1,trace:K2,...]
+               [--hinges KEY:K1,K2,...[;KEY:...]] [--traces KEY:T1,T2,...[;KEY:...]]
     sfm-skills recognize DATASET_ID skills.json [--data-path DIR]
     sfm-skills replay ENV_ID skills.json [--episodes N] [--seed S] [--render human|rgb_array]
                [--video out.gif] [--env-kwargs JSON]
@@ -12,8 +14,14 @@
 gauges by default) and actions: unsupervised (``primordial.SkillExtractor``: the number of
 primitives and their switches from the data) or, with ``--use-labels``, one primitive per
 recorded operator label (``SkillExtractor.fit(..., labels=...)``; steps without a label are left
-out), named after it. ``--lags auto`` estimates the operator's reaction delay. It prints the
-primitives (rank = excited sensor directions, steps, residual) and writes the library JSON.
+out), named after it. ``--lags auto`` estimates the operator's reaction delay. ``--hinges
+ranges:0.15,0.3,0.6`` replaces a key's values by hinge features ``max(0, k - v) / k`` at those
+knots (the key's units), ``--traces bump:10,40`` appends exponential traces with those time
+constants (steps; a key outside ``--obs-keys`` is traced for the gate only); both repeatable or
+``;``-separated. ``--fit ls`` fits each primitive by ridge least squares (``--ridge``, default
+1e-3) instead of TLS; ``--rank`` fixes the TLS rank; ``--gate-keys`` the keys the gate reads
+(``trace:KEY`` for a key's traces). It prints the feature map, the fit and the primitives (rank
+= excited sensor directions, steps, residual) and writes the library JSON.
 ``recognize`` segments every episode of a dataset and compares with the recorded labels.
 ``replay`` runs the library's gate policy on random starts of an environment (by default with
 the settings the datasets were recorded with, e.g. the task) and prints the success rate (on
@@ -29,6 +37,7 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from sfm_cli.errors import run_reporting_errors
 
@@ -54,6 +63,43 @@ def _lags(text: str) -> int | list[int] | str:
     return values[0] if len(values) == 1 else values
 
 
+def _key_values(option: str, example: str) -> Any:
+    """Parser of ``KEY:V1,V2[;KEY:...]`` -> ``{KEY: [V1, V2]}`` for ``option``."""
+
+    def parse(text: str) -> dict[str, list[float]]:
+        out: dict[str, list[float]] = {}
+        for part in (p.strip() for p in text.split(";")):
+            if not part:
+                continue
+            key, sep, values = part.partition(":")
+            try:
+                nums = [float(v) for v in values.split(",")] if sep and values else None
+            except ValueError:
+                nums = None
+            if not key or nums is None:
+                raise argparse.ArgumentTypeError(
+                    f"{option} {text!r}: use KEY:V1,V2,... (e.g. {option} {example}); "
+                    "several keys ';'-separated or the option repeated")
+            if key in out:
+                raise argparse.ArgumentTypeError(f"{option} {text!r}: {key!r} given twice")
+            out[key] = nums
+        if not out:
+            raise argparse.ArgumentTypeError(f"{option} is empty; e.g. {option} {example}")
+        return out
+
+    return parse
+
+
+def _rank(text: str) -> int | str:
+    if text == "full":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--rank {text!r}: use an int (the TLS rank) or 'full'") from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -69,6 +115,26 @@ def build_parser() -> argparse.ArgumentParser:
                          "without a label are left out)")
     ex.add_argument("--overwrite", action="store_true", help="replace an existing output")
     ex.add_argument("--data-path", type=Path, default=None, help="datasets root")
+    ex.add_argument("--fit", choices=("tls", "ls"), default="tls",
+                    help="each primitive's fit: tls (total least squares, default) or ls "
+                         "(ridge least squares: exact features such as simulated ranges)")
+    ex.add_argument("--ridge", type=float, default=None,
+                    help="ridge penalty of --fit ls per step, on gains in units of each "
+                         "feature's range (default 1e-3; 0 = plain least squares)")
+    ex.add_argument("--rank", type=_rank, default=None,
+                    help="TLS rank of every primitive: an int or 'full' (default: the "
+                         "singular-value gap)")
+    ex.add_argument("--gate-keys", default=None,
+                    help="comma list of what the gate reads: observation keys and trace:KEY "
+                         "(default: every feature)")
+    ex.add_argument("--hinges", action="append", type=_key_values("--hinges", "ranges:0.15,0.3"),
+                    default=None, metavar="KEY:K1,K2",
+                    help="hinge features of a key at these knots (its own units), e.g. "
+                         "ranges:0.15,0.3,0.6; repeatable or ';'-separated")
+    ex.add_argument("--traces", action="append", type=_key_values("--traces", "bump:10,40"),
+                    default=None, metavar="KEY:T1,T2",
+                    help="exponential traces of a key with these time constants (steps), e.g. "
+                         "bump:10,40; a key outside --obs-keys is for the gate only")
     rec = sub.add_parser("recognize", help="segment a dataset with a library")
     rec.add_argument("dataset", metavar="DATASET_ID")
     rec.add_argument("library", type=Path, metavar="SKILLS_JSON")
@@ -97,8 +163,32 @@ def _extract(args: argparse.Namespace) -> None:
     keys = [k for k in args.obs_keys.split(",") if k]
     if not keys:
         raise CLIError("--obs-keys is empty; give observation keys, e.g. --obs-keys gauges.")
+    options: dict[str, Any] = {"fit": args.fit}
+    if args.ridge is not None:
+        if args.fit != "ls":
+            raise CLIError(f"--ridge {args.ridge:g} applies to --fit ls only; add --fit ls or "
+                           "drop --ridge.")
+        options["ridge"] = args.ridge
+    if args.rank is not None:
+        if args.fit != "tls":
+            raise CLIError("--rank is the TLS rank; it does not apply to --fit ls: drop it.")
+        options["rank"] = args.rank
+    if args.gate_keys is not None:
+        gate = [k for k in args.gate_keys.split(",") if k]
+        if not gate:
+            raise CLIError("--gate-keys is empty; e.g. --gate-keys bump,trace:stalled.")
+        options["gate_keys"] = gate
+    for name in ("hinges", "traces"):
+        merged: dict[str, list[float]] = {}
+        for part in getattr(args, name) or []:
+            twice = sorted(set(part) & set(merged))
+            if twice:
+                raise CLIError(f"--{name} gives {twice} more than once; give each key once.")
+            merged.update(part)
+        if merged:
+            options[name] = merged
     result = extract(args.datasets, obs_keys=keys, lags=args.lags, use_labels=args.use_labels,
-                     data_path=args.data_path)
+                     data_path=args.data_path, **options)
     print(result.summary())
     try:
         result.library.save(out)

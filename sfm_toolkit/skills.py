@@ -138,16 +138,21 @@ def estimate_delay(seqs: Sequence[Any], max_delay: int = 8) -> tuple[int, dict[i
     return min(table, key=table.__getitem__), table
 
 
-def library_from_labels(seqs: Sequence[Any], lags: Sequence[int] = (0,)) -> Any:
-    """A ``PrimitiveLibrary`` with one TLS primitive per recorded label (first-seen order),
-    its novelty thresholds and penalty and observation gate: supervised extraction from
-    labelled episodes (``SkillExtractor.fit(seqs, labels=...)``; steps without a label are left
-    out). The label of each primitive is its ``name`` and in ``metadata["primitive_labels"]``."""
+def library_from_labels(seqs: Sequence[Any], lags: Sequence[int] = (0,),
+                        obs_keys: Sequence[str] | None = None, **extractor_kwargs: Any) -> Any:
+    """A ``PrimitiveLibrary`` with one primitive per recorded label (first-seen order), its
+    novelty thresholds and penalty and observation gate: supervised extraction from labelled
+    episodes (``SkillExtractor.fit(seqs, labels=...)``; steps without a label are left out).
+    The label of each primitive is its ``name`` and in ``metadata["primitive_labels"]``.
+    ``obs_keys``: the primitives' keys (default: every key the episodes were loaded with, in
+    their order); ``extractor_kwargs`` (``fit``, ``ridge``, ``hinges``, ``traces``, ``rank``,
+    ``gate_keys``, ...) go to ``SkillExtractor`` (default: TLS on the raw observations)."""
     from primordial import SkillExtractor
 
     if not _label_names(seqs):
         raise SkillsError("the episodes carry no labels; use the unsupervised extractor.")
-    ext = SkillExtractor(obs_keys=list(seqs[0].sensor_keys), lags=list(lags)).fit(
+    keys = list(seqs[0].sensor_keys) if obs_keys is None else list(obs_keys)
+    ext = SkillExtractor(obs_keys=keys, lags=list(lags), **extractor_kwargs).fit(
         seqs, labels=[np.asarray(sq.labels, dtype=str) for sq in seqs])
     lib = ext.library_
     lib.metadata[PRIMITIVE_LABELS] = [p.name for p in lib]
@@ -182,18 +187,30 @@ class ExtractionResult:
         lib = self.library
         names = lib.metadata.get(PRIMITIVE_LABELS) or [""] * len(lib)
         n = sum(len(sq.actions) for sq in self.sequences)
+        fit = lib.metadata.get("fit", "tls")
+        delays = (f"reaction delay: {self.delay} steps" if len(lib.lags) == 1
+                  else f"delays {list(lib.lags)} steps")
         lines = [f"{len(self.sequences)} episodes, {n} steps "
                  f"({', '.join(sorted({sq.dataset_id for sq in self.sequences}))}); "
                  f"observations {list(lib.obs_keys or [])} (d_s={lib.d_s}), d_a={lib.d_a}",
-                 f"reaction delay: {self.delay} steps"
+                 delays
                  + (" (held-out action RMS per delay: "
                     + ", ".join(f"{d}: {v:.4f}" for d, v in self.delay_table.items()) + ")"
                     if self.delay_table else " (given)"),
+                 "features: " + (f"the observations at each delay (d_f={lib.d_f})"
+                                 if lib.feature_map is None
+                                 else lib.feature_map.describe(lib.lags)),
+                 "fit: " + ("TLS (total least squares)" if fit == "tls" else
+                            f"ridge least squares, ridge {lib.metadata.get('ridge'):g}")
+                 + ("" if lib.gate_model is None or lib.gate_model.features is None else
+                    f"; gate on {lib.metadata.get('gate_keys')}"),
                  f"{len(lib)} primitive(s) "
                  + ("(one per recorded label)" if self.use_labels else "(unsupervised)") + ":"]
         for k, p in enumerate(lib):
-            lines.append(f"  [{k}] {names[k] or '?':<14} rank {p.rank_} (excited sensor "
-                         f"directions), {p.n_samples_} steps, gap {p.gap_:.1f}, residual rms "
+            shape = (f"rank {p.rank_} (excited sensor directions), {p.n_samples_} steps, gap "
+                     f"{p.gap_:.1f}" if fit == "tls" else
+                     f"{p.rank_} excited feature directions, {p.n_samples_} steps")
+            lines.append(f"  [{k}] {names[k] or '?':<14} {shape}, residual rms "
                          f"{float(np.sqrt(np.mean(p.residual_rms_ ** 2))):.4f}")
         return "\n".join(lines)
 
@@ -207,19 +224,28 @@ def extract(
     **extractor_kwargs: Any,
 ) -> ExtractionResult:
     """Primitives from recorded datasets. ``lags="auto"``: a single delay from
-    :func:`estimate_delay`; an int ``d`` means the single delay ``d`` (``[d]``); a list is
-    passed as is. ``use_labels``: one primitive per recorded label
+    :func:`estimate_delay` (on the raw ``obs_keys``); an int ``d`` means the single delay ``d``
+    (``[d]``); a list is passed as is. ``use_labels``: one primitive per recorded label
     (:func:`library_from_labels`); otherwise ``primordial.SkillExtractor`` segments without
-    labels (``extractor_kwargs`` go to it) and each primitive is named after the recorded label
-    most of its steps carry."""
-    from primordial import SkillExtractor
+    labels and each primitive is named after the recorded label most of its steps carry.
+    ``extractor_kwargs`` go to ``SkillExtractor`` either way: ``fit="tls"|"ls"``, ``ridge``,
+    ``hinges={key: knots}``, ``traces={key: taus}`` (a key outside ``obs_keys`` is loaded too,
+    for gate-only traces), ``rank``, ``gate_keys`` (``"trace:KEY"`` for a key's traces)."""
+    from primordial import FeatureMap, SkillExtractor
 
-    seqs = load_demonstrations(dataset_ids, obs_keys, data_path)
+    spec = FeatureMap(extractor_kwargs.get("hinges"), extractor_kwargs.get("traces"))
+    keys = list(obs_keys)
+    extra = [k for k in spec.traces if k not in keys]  # traced for the gate only
+    try:
+        seqs = load_demonstrations(dataset_ids, keys + extra, data_path)
+    except SkillsError:
+        _check_traced(dataset_ids, extra, data_path)
+        raise
     table: dict[int, float] = {}
     if isinstance(lags, str):
         if lags != "auto":
             raise SkillsError(f"lags={lags!r}: use 'auto', a delay in steps, or a list.")
-        delay, table = estimate_delay(seqs)
+        delay, table = estimate_delay(_restrict(seqs, keys) if extra else seqs)
         lag_list: list[int] = [delay]
     elif isinstance(lags, int | np.integer):
         if lags < 0:
@@ -228,13 +254,43 @@ def extract(
     else:
         lag_list = [int(v) for v in lags]
     if use_labels:
-        lib, ext = library_from_labels(seqs, lag_list), None
+        lib, ext = library_from_labels(seqs, lag_list, obs_keys=keys, **extractor_kwargs), None
     else:
+        if extra:  # the unsupervised default is every loaded key, sorted
+            extractor_kwargs = {"obs_keys": sorted(keys), **extractor_kwargs}
         ext = SkillExtractor(lags=lag_list, **extractor_kwargs).fit(seqs)
         lib = ext.library_
         lib.metadata[PRIMITIVE_LABELS] = _majority_labels(ext.labels_, seqs, len(lib))
     lib.metadata.update(_provenance(seqs, data_path))
     return ExtractionResult(lib, ext, seqs, max(lag_list), table, use_labels)
+
+
+def _check_traced(dataset_ids: str | Sequence[str], traced: Sequence[str],
+                  data_path: str | os.PathLike | None) -> None:
+    """Name a traced key that is not in a dataset (its loader's error speaks of obs keys)."""
+    from sfm_envs.recording import load_dataset
+
+    for ds in [dataset_ids] if isinstance(dataset_ids, str) else list(dataset_ids):
+        spaces = getattr(load_dataset(ds, data_path=data_path).observation_space, "spaces", {})
+        missing = [k for k in traced if k not in spaces]
+        if missing:
+            raise SkillsError(f"traces of {missing}: no such observation key in {ds} (it has "
+                              f"{list(spaces)}); trace an observed key (--traces KEY:T1,T2).")
+
+
+def _restrict(seqs: Sequence[Any], keys: Sequence[str]) -> list[Any]:
+    """The episodes with only the observation ``keys`` (``SkillSequence`` copies)."""
+    from dataclasses import replace
+
+    out = []
+    for sq in seqs:
+        cols = [sq.sensor_slices[k] for k in keys]
+        sizes = np.cumsum([0] + [c.stop - c.start for c in cols])
+        out.append(replace(sq, sensors=np.concatenate([sq.sensors[:, c] for c in cols], axis=1),
+                           sensor_keys=tuple(keys),
+                           sensor_slices={k: slice(int(a), int(b)) for k, a, b in
+                                          zip(keys, sizes[:-1], sizes[1:], strict=True)}))
+    return out
 
 
 def _provenance(seqs: Sequence[Any], data_path: str | os.PathLike | None) -> dict[str, Any]:
@@ -306,14 +362,15 @@ def recognize(dataset_id: str, library: Any, data_path: str | os.PathLike | None
     if lib.obs_keys is None:
         raise SkillsError("this library was fitted on flat arrays, not on dict observations; "
                           "recognising a dataset needs a library extracted from datasets.")
-    seqs = load_demonstrations(dataset_id, lib.obs_keys, data_path)
-    if seqs[0].sensors.shape[1] != lib.d_s or seqs[0].actions.shape[1] != lib.d_a:
+    keys = list(lib.input_keys)  # obs_keys and any key traced for the gate
+    seqs = load_demonstrations(dataset_id, keys, data_path)
+    if seqs[0].sensors.shape[1] != sum(lib.input_dims) or seqs[0].actions.shape[1] != lib.d_a:
         raise SkillsError(
             f"{dataset_id} has {seqs[0].sensors.shape[1]} observation values "
-            f"({list(lib.obs_keys)}) and {seqs[0].actions.shape[1]} actions per step; the "
-            f"library needs {lib.d_s} and {lib.d_a}: use a library extracted from this sensor "
-            "and environment.")
-    segs = [lib.recognize({k: sq.sensors[:, sq.sensor_slices[k]] for k in lib.obs_keys},
+            f"({keys}) and {seqs[0].actions.shape[1]} actions per step; the "
+            f"library needs {sum(lib.input_dims)} and {lib.d_a}: use a library extracted from "
+            "this sensor and environment.")
+    segs = [lib.recognize({k: sq.sensors[:, sq.sensor_slices[k]] for k in keys},
                           sq.actions) for sq in seqs]
     lookup = np.array(names + ["novel"], dtype=object)
     return RecognitionResult(dataset_id, names, segs,

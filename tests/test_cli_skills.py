@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 
+import numpy as np
 import pytest
 
 from primordial import PrimitiveLibrary
@@ -175,3 +176,98 @@ def test_replay_writes_a_video(libraries, tmp_path, capsys):
     code, _, err = run(capsys, "replay", PUMA, libraries["guarded"], "--render", "human",
                        "--video", tmp_path / "x.gif")
     assert code == 2 and "rgb_array" in err
+
+
+@pytest.mark.parametrize(("argv", "expected"), [
+    (["--hinges", "gauges"], "--hinges 'gauges': use KEY:V1,V2"),
+    (["--traces", "gauges:ten"], "--traces 'gauges:ten': use KEY:V1,V2"),
+    (["--traces", "gauges:5;gauges:9"], "'gauges' given twice"),
+    (["--rank", "two"], "--rank 'two': use an int"),
+    (["--fit", "svd"], "invalid choice: 'svd'"),
+])
+def test_bad_feature_and_fit_options_are_argparse_errors(capsys, argv, expected):
+    with pytest.raises(SystemExit) as exc:
+        main(["extract", GUARDED, "-o", "x.json", *argv])
+    assert exc.value.code == 2
+    assert expected in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("argv", "expected"), [
+    (["--ridge", "0.1"], "--ridge 0.1 applies to --fit ls only"),
+    (["--fit", "ls", "--rank", "3"], "does not apply to --fit ls"),
+    (["--hinges", "gauges:5", "--hinges", "gauges:9"], "gives ['gauges'] more than once"),
+    (["--gate-keys", ","], "--gate-keys is empty"),
+    (["--traces", "speed:5"], "traces of ['speed']: no such observation key"),
+    (["--hinges", "gauges:500,100"], "strictly ascending"),
+    (["--hinges", "joint_pos:0.1"], "not among the primitives' observation keys"),
+    (["--gate-keys", "trace:gauges"], "the extractor has no traces"),
+    (["--fit", "ls", "--ridge", "-1"], "ridge=-1.0: use a finite"),
+])
+def test_bad_feature_and_fit_values_are_refused_with_a_remedy(data, tmp_path, capsys, argv,
+                                                               expected):
+    code, _, err = run(capsys, "extract", GUARDED, "-o", tmp_path / "x.json", "--lags", "4",
+                       "--use-labels", "--data-path", data, *argv)
+    assert code == 2 and err.startswith("sfm-skills: error: ") and expected in err, err
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_extract_passes_fit_rank_and_gate_keys_through(data, tmp_path, capsys):
+    path = tmp_path / "ls.json"
+    code, out, err = run(capsys, "extract", MATING, "-o", path, "--lags", "4", "--use-labels",
+                         "--fit", "ls", "--ridge", "0", "--data-path", data)
+    assert code == 0, err
+    assert "fit: ridge least squares, ridge 0" in out
+    assert "features: the observations at each delay (d_f=8)" in out
+    lib = PrimitiveLibrary.load(path)
+    assert lib.metadata["fit"] == "ls" and lib.metadata["ridge"] == 0.0
+    assert lib.feature_map is None
+    path = tmp_path / "tls.json"
+    code, out, err = run(capsys, "extract", MATING, "-o", path, "--lags", "4", "--use-labels",
+                         "--rank", "full", "--gate-keys", "gauges", "--data-path", data)
+    assert code == 0, err
+    lib = PrimitiveLibrary.load(path)
+    assert lib.metadata["rank"] == "full" and lib.metadata["gate_keys"] == ["gauges"]
+    assert lib.gate_model.features.tolist() == list(range(8))
+    assert "gate on ['gauges']" in out
+
+
+WANDER = "sfm_envs/Wander-v0"
+WANDER_DEMO = "test/wander-cli-v0"
+
+
+@pytest.fixture(scope="module")
+def wander_data(tmp_path_factory):
+    """30 s of the Wander teacher with escapes (cruise, back, turn labels)."""
+    root = tmp_path_factory.mktemp("wander_cli")
+    record(WANDER, WANDER_DEMO, task="wander", device="scripted", episodes=1, seed=1027,
+           data_path=root, max_episode_steps=600, stochastic=True, progress=False,
+           stream=io.StringIO())
+    return root
+
+
+def test_wander_hinges_traces_and_ls_from_the_command_line(wander_data, tmp_path, capsys):
+    path = tmp_path / "wander.json"
+    code, out, err = run(
+        capsys, "extract", WANDER_DEMO, "-o", path, "--obs-keys", "ranges,bump,stalled",
+        "--lags", "0", "--use-labels", "--fit", "ls", "--hinges", "ranges:0.15,0.3,0.6",
+        "--traces", "bump:10,40;stalled:10,40", "--traces", "wheel_speed:5",
+        "--gate-keys", "trace:bump,trace:stalled,trace:wheel_speed", "--data-path", wander_data)
+    assert code == 0, err
+    assert ("features: ranges hinges at 0.15, 0.3, 0.6; bump raw; stalled raw; trace:bump tau "
+            "10, 40 steps; trace:stalled tau 10, 40 steps; trace:wheel_speed tau 5 steps (gate "
+            "only) (d_x=50, d_y=6, d_f=56)") in out
+    assert "fit: ridge least squares, ridge 0.001" in out
+    lib = PrimitiveLibrary.load(path)
+    assert lib.input_keys == ("ranges", "bump", "stalled", "wheel_speed")
+    assert [p.name for p in lib] == ["cruise", "back", "turn"]
+    assert all(np.all(p.K_[:, -2:] == 0.0) for p in lib)  # wheel_speed's trace: gate only
+    assert lib.gate_model.features.tolist() == list(range(50, 56))
+    # recognising loads wheel_speed too; replaying reads it from the env
+    code, out, err = run(capsys, "recognize", WANDER_DEMO, path, "--data-path", wander_data)
+    assert code == 0, err
+    agreement = float(out.split("agreement with the recorded labels: ")[1].split(" %")[0])
+    assert agreement > 80.0
+    code, out, err = run(capsys, "replay", WANDER, path, "--episodes", 1, "--seed", 7,
+                         "--env-kwargs", '{"max_episode_steps": 200}')
+    assert code == 0, err
+    assert "arena 7:" in out and "steps acted by each primitive: cruise" in out
