@@ -179,58 +179,22 @@ def demonstration_features(sequences: Sequence[Any], obs_keys: Sequence[str],
     return F, A
 
 
-def least_squares_library(sequences: Sequence[Any], lags: Sequence[int]) -> Any:
+def least_squares_library(sequences: Sequence[Any], lags: Sequence[int], ridge: float = 0.0,
+                          **extractor_kwargs: Any) -> Any:
     """A ``PrimitiveLibrary`` with one primitive per recorded label fitted by least squares
-    (``a = K φ + b``, errors in the actions only) instead of the extractor's TLS, with the same
-    novelty thresholds and observation gate as ``sfm_toolkit.skills.library_from_labels``.
+    (``a = K φ + b``, errors in the actions only) instead of TLS: the supervised
+    ``SkillExtractor(fit="ls", ridge=ridge)`` (``sfm_toolkit.skills.library_from_labels``), with
+    its novelty thresholds, penalty and observation gate. ``ridge=0`` (default): plain least
+    squares, as this function always fitted; ``extractor_kwargs`` (``hinges``, ``traces``,
+    ``gate_keys``, ...) go to the extractor.
 
     For range sensors the features are exact and full-rank; TLS (errors in the features too)
     inflates the gains there (docs/wander_skill.md: the evidence). ``sequences``: recorded
     ``SkillSequence`` episodes (``sfm_toolkit.skills.load_demonstrations``)."""
-    from primordial import ObservationGate, Primitive, PrimitiveLibrary
-    from primordial.data import delay_embed, robust_scale
-    from primordial.recognition import novelty_thresholds
-    from primordial.segmentation import default_window
+    from sfm_toolkit.skills import library_from_labels
 
-    lags = tuple(int(v) for v in lags)
-    names: list[str] = []
-    for sq in sequences:
-        for v in sq.labels:
-            if str(v) and str(v) not in names:
-                names.append(str(v))
-    F = [delay_embed(np.asarray(sq.sensors, dtype=np.float64), lags) for sq in sequences]
-    A = [np.asarray(sq.actions, dtype=np.float64) for sq in sequences]
-    f_scale = np.tile(robust_scale(np.concatenate([sq.sensors for sq in sequences]))[0],
-                      len(lags))
-    a_scale = robust_scale(np.concatenate(A))[0]
-    idx = {n: k for k, n in enumerate(names)}
-    z = [np.array([idx[str(v)] for v in sq.labels]) for sq in sequences]
-    Fc, Ac, zc = np.concatenate(F), np.concatenate(A), np.concatenate(z)
-    sq0 = sequences[0]
-    layout = {"lags": lags, "obs_keys": sq0.sensor_keys,
-              "obs_dims": tuple(s.stop - s.start for s in sq0.sensor_slices.values()),
-              "d_s": sq0.sensors.shape[1]}
-    prims = []
-    for k in range(len(names)):
-        X = np.c_[Fc[zc == k] / f_scale, np.ones(int(np.sum(zc == k)))]
-        B = np.linalg.lstsq(X, Ac[zc == k], rcond=None)[0]
-        K, b = (B[:-1] / f_scale[:, None]).T, B[-1]
-        R = Ac[zc == k] - X @ B
-        cov = R.T @ R / max(len(R), 1) + 1e-6 * np.diag(a_scale ** 2)
-        prims.append(Primitive(K, b, cov, n_samples=int(len(R)), **layout))
-    d_a = A[0].shape[1]
-    own = [np.take_along_axis(np.stack([p.mahalanobis(f, a) / d_a for p in prims], 1),
-                              zi[:, None], 1)[:, 0] for f, a, zi in zip(F, A, z, strict=True)]
-    window = default_window(F[0].shape[1])
-    n_total = len(Ac)
-    return PrimitiveLibrary(
-        prims, obs_keys=layout["obs_keys"], obs_dims=layout["obs_dims"], lags=lags,
-        feature_scale=f_scale, action_scale=a_scale,
-        thresholds=novelty_thresholds(own, z, len(prims), window), window=window,
-        switch_penalty=float(np.log(n_total)),
-        gate_model=ObservationGate.fit(F, z, len(prims), f_scale) if len(prims) > 1 else None,
-        metadata={"primitive_labels": names, "n_steps": n_total,
-                  "n_sequences": len(sequences), "fit": "least squares per label"})
+    return library_from_labels(sequences, tuple(int(v) for v in lags), fit="ls", ridge=ridge,
+                               **extractor_kwargs)
 
 
 def replay_report(library: Any, episodes: int = 10, seed: int = 1000,
