@@ -156,6 +156,9 @@ class SkillExtractor:
         t0 = time.perf_counter()
         lags = normalize_lags(self.lags)
         fit_kind, ridge = check_fit(self.fit_method, self.ridge)
+        if fit_kind == "ls" and self.rank is not None:
+            raise PrimordialError(f"rank={self.rank!r} is the TLS rank; it does not apply to "
+                                  "fit='ls': leave rank=None.")
         spec = FeatureMap(self.hinges, self.traces)
         S_list, A_list, keys, dims, fmap = _demonstrations(observations, actions, self.obs_keys,
                                                            spec)

@@ -261,7 +261,7 @@ def extract(
         ext = SkillExtractor(lags=lag_list, **extractor_kwargs).fit(seqs)
         lib = ext.library_
         lib.metadata[PRIMITIVE_LABELS] = _majority_labels(ext.labels_, seqs, len(lib))
-    lib.metadata.update(_provenance(seqs, data_path))
+    lib.metadata.update(_provenance(seqs, data_path, keys))
     return ExtractionResult(lib, ext, seqs, max(lag_list), table, use_labels)
 
 
@@ -293,8 +293,10 @@ def _restrict(seqs: Sequence[Any], keys: Sequence[str]) -> list[Any]:
     return out
 
 
-def _provenance(seqs: Sequence[Any], data_path: str | os.PathLike | None) -> dict[str, Any]:
-    """Datasets and the environment they were recorded in (for replay's defaults)."""
+def _provenance(seqs: Sequence[Any], data_path: str | os.PathLike | None,
+                keys: Sequence[str]) -> dict[str, Any]:
+    """Datasets and the environment they were recorded in (for replay's defaults), and the mean
+    first observation of ``keys`` (``TaredPolicy``'s reference; gate-only keys left out)."""
     from sfm_envs.recording import load_dataset
 
     ids = list(dict.fromkeys(sq.dataset_id for sq in seqs))
@@ -302,7 +304,8 @@ def _provenance(seqs: Sequence[Any], data_path: str | os.PathLike | None) -> dic
     spec = ds.env_spec
     kwargs = {k: v for k, v in (dict(spec.kwargs) if spec is not None else {}).items()
               if k != "render_mode"}
-    first = np.mean([sq.sensors[0] for sq in seqs], axis=0)
+    first = np.mean([np.concatenate([sq.sensors[0, sq.sensor_slices[k]] for k in keys])
+                     for sq in seqs], axis=0)
     return {"datasets": ids, "env_id": None if spec is None else spec.id, "env_kwargs": kwargs,
             "first_observation": first.tolist()}
 

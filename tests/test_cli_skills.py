@@ -259,6 +259,7 @@ def test_wander_hinges_traces_and_ls_from_the_command_line(wander_data, tmp_path
     assert "fit: ridge least squares, ridge 0.001" in out
     lib = PrimitiveLibrary.load(path)
     assert lib.input_keys == ("ranges", "bump", "stalled", "wheel_speed")
+    assert len(lib.metadata["first_observation"]) == lib.d_s == 18  # the obs keys only
     assert [p.name for p in lib] == ["cruise", "back", "turn"]
     assert all(np.all(p.K_[:, -2:] == 0.0) for p in lib)  # wheel_speed's trace: gate only
     assert lib.gate_model.features.tolist() == list(range(50, 56))

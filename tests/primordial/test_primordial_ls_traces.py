@@ -162,6 +162,8 @@ def test_extractor_errors_name_the_fix(demo):
         SkillExtractor(traces={"f": [3]}).fit([o["r"] for o in obs], acts, **fit)
     with pytest.raises(PrimordialError, match="fit='lsq'"):
         SkillExtractor(fit="lsq").fit(obs, acts, **fit)
+    with pytest.raises(PrimordialError, match="does not apply to fit='ls'"):
+        SkillExtractor(fit="ls", rank="full").fit(obs, acts, **fit)
 
 
 def test_library_v3_round_trip_with_a_feature_map(demo, tmp_path):
