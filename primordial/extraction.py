@@ -41,6 +41,7 @@ from primordial.data import (
     observation_dims,
     robust_scale,
 )
+from primordial.envelope import ActionEnvelope, check_quantile
 from primordial.exceptions import NotFittedError, PrimordialError
 from primordial.features import TRACE_PREFIX, FeatureMap
 from primordial.gate import ObservationGate
@@ -100,6 +101,11 @@ class SkillExtractor:
         the range and not the robust spread), intercept not penalised; ``0``: plain least
         squares. The novelty thresholds, recognition and the gate use the robust spread as
         with TLS.
+    action_envelope: ``None`` (default) or a quantile ``q`` in ``[0, 0.5)``: each primitive acts
+        within the ``q .. 1 - q`` quantiles of its demonstrated actions along their principal
+        axes (:class:`primordial.envelope.ActionEnvelope`), so where its linear map
+        extrapolates it does not command what the operator never did (a range-driven cruise
+        that would stop dead in a corner keeps the operator's slowest creep).
 
     Fitted attributes
     -----------------
@@ -127,6 +133,7 @@ class SkillExtractor:
         traces: Mapping[str, Sequence[float]] | None = None,
         fit: str = "tls",
         ridge: float = RIDGE,
+        action_envelope: float | None = None,
     ) -> None:
         self.obs_keys = obs_keys
         self.lags = lags
@@ -141,6 +148,7 @@ class SkillExtractor:
         self.traces = traces
         self.fit_method = fit
         self.ridge = ridge
+        self.action_envelope = action_envelope
 
     def fit(self, observations: Any, actions: Any = None,
             labels: Sequence[Any] | None = None) -> SkillExtractor:
@@ -156,6 +164,7 @@ class SkillExtractor:
         t0 = time.perf_counter()
         lags = normalize_lags(self.lags)
         fit_kind, ridge = check_fit(self.fit_method, self.ridge)
+        envelope_q = check_quantile(self.action_envelope)
         if fit_kind == "ls" and self.rank is not None:
             raise PrimordialError(f"rank={self.rank!r} is the TLS rank; it does not apply to "
                                   "fit='ls': leave rank=None.")
@@ -217,8 +226,10 @@ class SkillExtractor:
         gate_cols = _gate_columns(self.gate_keys, keys, dims, d_s, len(lags), fmap)
         prims = [fit_primitive(Fc[zc == c], Ac[zc == c], fit_scale, a_scale, **fit_kw, **layout)
                  for c in range(k)]
-        for p, name in zip(prims, names, strict=True):
+        for c, (p, name) in enumerate(zip(prims, names, strict=True)):
             p.name = name
+            if envelope_q is not None:
+                p.envelope = ActionEnvelope.fit(Ac[zc == c], envelope_q)
         # Outlier steps (kept out of the fits) are clipped so a switch step does not set τ.
         cap = float(chi2.ppf(1 - OUTLIER_ALPHA, d_a)) / d_a
         folds = (NOVELTY_FOLDS if self.novelty_folds is None else int(self.novelty_folds)) \
@@ -245,7 +256,7 @@ class SkillExtractor:
             metadata={"n_steps": n_total, "n_sequences": len(S_list),
                       "supervised": given is not None, "rank": self.rank,
                       "gate_keys": None if self.gate_keys is None else list(self.gate_keys),
-                      "fit": fit_kind, "ridge": ridge},
+                      "fit": fit_kind, "ridge": ridge, "action_envelope": envelope_q},
         )
         self.labels_ = z_list
         self.diagnostics_ = {

@@ -264,7 +264,7 @@ class PrimitiveLibrary:
         A = np.empty((F.shape[0], self.d_a))
         for k, p in enumerate(self.primitives):
             m = z == k
-            A[m] = p.predict_features(F[m])
+            A[m] = p.act_features(F[m])
         return A
 
     def policy(self, env: Any = None, *, observation_space: Any = None,

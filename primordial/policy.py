@@ -5,7 +5,8 @@ the library's ``input_keys`` (its ``obs_keys``, then keys traced for the gate on
 features into a history buffer of ``max(lags) + 1`` (filled with the first after a reset, as in
 training) and update the traces (zero before a reset's first step; both by
 :class:`primordial.features.OnlineFeatures`), build ``φ``, update the gate's forward filter, and
-act with the most probable primitive: ``a = K_k φ + b_k``, clipped to a finite ``Box`` action
+act with the most probable primitive: ``a = K_k φ + b_k`` (within the primitive's action
+envelope, if it has one), clipped to a finite ``Box`` action
 space. A change of the batch size resets every environment. Spaces are duck-typed (``.spaces``
 for Dict, ``.shape``/``.low``/``.high`` for Box): :mod:`primordial` does not import Gymnasium.
 """
@@ -157,7 +158,7 @@ class LibraryPolicy:
         A = np.empty((B, lib.d_a))
         for k in np.unique(z):
             m = z == k
-            A[m] = lib.primitives[k].predict_features(F[m])
+            A[m] = lib.primitives[k].act_features(F[m])
         if self._low is not None:
             A = np.clip(A, self._low, self._high)
         self.last_primitive = z

@@ -30,6 +30,7 @@ import numpy as np
 
 from calibration.factorization import choose_rank, factorize, gram_moments
 from primordial.data import delay_embed, flatten_observations
+from primordial.envelope import ActionEnvelope
 from primordial.exceptions import PrimordialError
 from primordial.features import FeatureMap, OnlineFeatures
 from primordial.least_squares import RIDGE, check_ridge, fit_least_squares
@@ -243,6 +244,8 @@ class Primitive:
     feature_map: the :class:`primordial.features.FeatureMap` (bound) that turns observations
         into ``φ``, or ``None`` (``φ`` = the delay embedding of ``s``). Not part of
         :meth:`to_dict` (the library file keeps it once); pass it to :meth:`from_dict`.
+    envelope: an :class:`primordial.envelope.ActionEnvelope` that bounds the actions when
+        acting (:meth:`act_features`, :meth:`predict`), or ``None``.
     """
 
     def __init__(
@@ -263,6 +266,7 @@ class Primitive:
         noise_std: float = float("nan"),
         name: str | None = None,
         feature_map: FeatureMap | None = None,
+        envelope: ActionEnvelope | None = None,
     ) -> None:
         self.name = None if name is None else str(name)
         self.K_ = np.array(K, dtype=np.float64)
@@ -314,6 +318,9 @@ class Primitive:
         self._history: deque | None = None
         self._online: OnlineFeatures | None = None
         self._chol = np.linalg.cholesky(self.residual_cov_)
+        if envelope is not None and envelope.d_a != d_a:
+            raise PrimordialError(f"the action envelope has d_a={envelope.d_a}; K has {d_a}.")
+        self.envelope = envelope
 
     @property
     def d_a(self) -> int:
@@ -348,6 +355,15 @@ class Primitive:
     def predict_features(self, F: np.ndarray) -> np.ndarray:
         """``A (T, d_a) = Φ Kᵀ + b`` for features ``Φ (T, d_f)``."""
         return F @ self.K_.T + self.b_
+
+    def act_features(self, F: np.ndarray) -> np.ndarray:
+        """The actions taken, ``(T, d_a)``: :meth:`predict_features` moved into the
+        :attr:`envelope` when there is one (the residuals that :meth:`mahalanobis` scores are
+        never clipped)."""
+        return self._bounded(self.predict_features(F))
+
+    def _bounded(self, a: np.ndarray) -> np.ndarray:
+        return a if self.envelope is None else self.envelope.clip(a)
 
     def mahalanobis(self, F: np.ndarray, A: np.ndarray) -> np.ndarray:
         """``m_t = r_tᵀ Σ⁻¹ r_t (T,)`` of the residuals ``r = a - K φ - b``."""
@@ -386,7 +402,7 @@ class Primitive:
         compatibility: the primitive's action is its mean.
         """
         if not self._is_single(obs):
-            return self.predict_features(self.features(obs)), None
+            return self.act_features(self.features(obs)), None
         fm = self.feature_map
         if fm is not None:
             if isinstance(obs, Mapping):
@@ -396,7 +412,7 @@ class Primitive:
             if self._online is None:
                 self._online = fm.online(self.lags)
             phi, _ = self._online.step(S, bool(np.any(episode_start)))
-            return self.K_ @ phi[0] + self.b_, None
+            return self._bounded(self.K_ @ phi[0] + self.b_), None
         if isinstance(obs, Mapping):  # one step: each value (d_k,) becomes a row (1, d_k)
             obs = {k: np.asarray(obs[k], dtype=np.float64).reshape(1, -1)
                    for k in (self.obs_keys or obs)}
@@ -409,7 +425,7 @@ class Primitive:
         else:
             self._history.appendleft(s)
         phi = np.concatenate([self._history[lag] for lag in self.lags])
-        return self.K_ @ phi + self.b_, None
+        return self._bounded(self.K_ @ phi + self.b_), None
 
     def reset(self) -> None:
         """Forget the history buffer (the next single observation starts an episode)."""
@@ -433,6 +449,7 @@ class Primitive:
             "n_samples": self.n_samples_,
             "noise_std": self.noise_std_ if np.isfinite(self.noise_std_) else None,
             "name": self.name,
+            "envelope": None if self.envelope is None else self.envelope.to_dict(),
         }
 
     @classmethod
@@ -450,4 +467,6 @@ class Primitive:
             n_samples=d["n_samples"],
             noise_std=float("nan") if d.get("noise_std") is None else d["noise_std"],
             name=d.get("name"), feature_map=feature_map,
+            envelope=(None if d.get("envelope") is None
+                      else ActionEnvelope.from_dict(d["envelope"])),
         )

@@ -6,6 +6,7 @@
                [--lags auto|D|D1,D2,...] [--use-labels] [--overwrite] [--data-path DIR]
                [--fit tls|ls] [--ridge LAMBDA] [--rank R|full] [--gate-keys K1,trace:K2,...]
                [--hinges KEY:K1,K2,...[;KEY:...]] [--traces KEY:T1,T2,...[;KEY:...]]
+               [--action-envelope Q]
     sfm-skills recognize DATASET_ID skills.json [--data-path DIR]
     sfm-skills replay ENV_ID skills.json [--episodes N] [--seed S] [--render human|rgb_array]
                [--video out.gif] [--env-kwargs JSON]
@@ -20,8 +21,10 @@ knots (the key's units), ``--traces bump:10,40`` appends exponential traces with
 constants (steps; a key outside ``--obs-keys`` is traced for the gate only); both repeatable or
 ``;``-separated. ``--fit ls`` fits each primitive by ridge least squares (``--ridge``, default
 1e-3) instead of TLS; ``--rank`` fixes the TLS rank; ``--gate-keys`` the keys the gate reads
-(``trace:KEY`` for a key's traces). It prints the feature map, the fit and the primitives (rank
-= excited sensor directions, steps, residual) and writes the library JSON.
+(``trace:KEY`` for a key's traces); ``--action-envelope 0.01`` keeps each primitive's actions
+within the 1-99 % quantiles of its demonstrated ones along their principal axes. It prints
+the feature map, the fit and the primitives (rank = excited sensor directions, steps,
+residual) and writes the library JSON.
 ``recognize`` segments every episode of a dataset and compares with the recorded labels.
 ``replay`` runs the library's gate policy on random starts of an environment (by default with
 the settings the datasets were recorded with, e.g. the task) and prints the success rate (on
@@ -135,6 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
                     default=None, metavar="KEY:T1,T2",
                     help="exponential traces of a key with these time constants (steps), e.g. "
                          "bump:10,40; a key outside --obs-keys is for the gate only")
+    ex.add_argument("--action-envelope", type=float, default=None, metavar="Q",
+                    help="act within the Q..1-Q quantiles of each primitive's demonstrated "
+                         "actions along their principal axes, e.g. 0.01 (default: no bound)")
     rec = sub.add_parser("recognize", help="segment a dataset with a library")
     rec.add_argument("dataset", metavar="DATASET_ID")
     rec.add_argument("library", type=Path, metavar="SKILLS_JSON")
@@ -178,6 +184,8 @@ def _extract(args: argparse.Namespace) -> None:
         if not gate:
             raise CLIError("--gate-keys is empty; e.g. --gate-keys bump,trace:stalled.")
         options["gate_keys"] = gate
+    if args.action_envelope is not None:
+        options["action_envelope"] = args.action_envelope
     for name in ("hinges", "traces"):
         merged: dict[str, list[float]] = {}
         for part in getattr(args, name) or []:

@@ -203,7 +203,10 @@ class ExtractionResult:
                  "fit: " + ("TLS (total least squares)" if fit == "tls" else
                             f"ridge least squares, ridge {lib.metadata.get('ridge'):g}")
                  + ("" if lib.gate_model is None or lib.gate_model.features is None else
-                    f"; gate on {lib.metadata.get('gate_keys')}"),
+                    f"; gate on {lib.metadata.get('gate_keys')}")
+                 + ("" if lib.metadata.get("action_envelope") is None else
+                    f"; actions within the {lib.metadata['action_envelope']:g} quantile "
+                    "envelope of each primitive's demonstration"),
                  f"{len(lib)} primitive(s) "
                  + ("(one per recorded label)" if self.use_labels else "(unsupervised)") + ":"]
         for k, p in enumerate(lib):
