@@ -54,11 +54,14 @@ import sfm_envs  # noqa: E402, F401
 from sfm_envs.envs.wander.metrics import episode_metrics, summarize  # noqa: E402
 from sfm_envs.operators import make_naive_controller, make_operator  # noqa: E402
 from sfm_toolkit.wander_skills import (  # noqa: E402
-    DelayedFeatures,
+    WANDER_EXTRACTOR,
+    WANDER_LAGS,
+    WANDER_OBS_KEYS,
+    WANDER_USE_LABELS,
     FeaturePolicy,
+    LibraryFeatures,
     demonstration_features,
     evaluate,
-    least_squares_library,
     run_arena,
     steps_for_minutes,
 )
@@ -128,14 +131,16 @@ def _stall_started_escapes(xy: np.ndarray, stalled: np.ndarray, dist: float = 0.
 
 
 def extract_skill(datasets: list[str], obs_keys: list[str], lags: list[int], use_labels: bool,
-                  path: Path, data_path: str | None) -> tuple[Any, float, float]:
-    """Extract (timed) and save; returns the library, the fit's wall seconds and the
+                  options: dict[str, Any], path: Path, data_path: str | None
+                  ) -> tuple[Any, float, float]:
+    """``sfm_toolkit.skills.extract`` (what ``sfm-skills extract`` runs) with the extractor
+    ``options``, timed, and saved; returns the result, the fit's wall seconds and the
     demonstration's simulated seconds."""
     from sfm_toolkit.skills import extract
 
     t0 = time.perf_counter()
     res = extract(datasets, obs_keys=obs_keys, lags=lags, use_labels=use_labels,
-                  data_path=data_path)
+                  data_path=data_path, **options)
     wall = time.perf_counter() - t0
     res.library.save(path)
     print(res.summary(), flush=True)
@@ -143,40 +148,20 @@ def extract_skill(datasets: list[str], obs_keys: list[str], lags: list[int], use
     return res, wall, demo_s
 
 
-def refit_skill(seqs: list[Any], keys: list[str], lags: list[int], use_labels: bool,
-                rank: int | str | None, gate_keys: list[str] | None) -> Any:
-    """``primordial.SkillExtractor(rank=, gate_keys=)`` on the loaded episodes (what
-    ``sfm_toolkit.skills.extract`` runs, with the two options it does not pass)."""
-    from primordial import SkillExtractor
-
-    ext = SkillExtractor(obs_keys=keys, lags=lags, rank=rank, gate_keys=gate_keys)
-    ext.fit(seqs, labels=[np.asarray(sq.labels, dtype=str) for sq in seqs] if use_labels
-            else None)
-    lib = ext.library_
-    lib.metadata["primitive_labels"] = [p.name or f"primitive {k}" for k, p in enumerate(lib)]
-    print(f"refit: rank={rank!r}, gate_keys={gate_keys}: {len(lib)} primitive(s), ranks "
-          f"{[p.rank_ for p in lib]}", flush=True)
-    return lib
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--datasets", nargs="*", default=[],
                         help="demonstration dataset ids (for skill and bc)")
     parser.add_argument("--data-path", default=None)
-    parser.add_argument("--obs-keys", default="ranges,bump,stalled")
-    parser.add_argument("--lags", default="0,10,20")
-    parser.add_argument("--use-labels", action="store_true")
-    parser.add_argument("--fit", choices=("tls", "ls"), default="tls",
-                        help="tls: sfm_toolkit.skills.extract (primordial's TLS primitives); ls: "
-                             "one least-squares primitive per recorded label "
-                             "(sfm_toolkit.wander_skills.least_squares_library)")
-    parser.add_argument("--rank", default=None,
-                        help="TLS rank of each primitive (SkillExtractor(rank=)): an int or "
-                             "'full'; default: the singular-value gap")
-    parser.add_argument("--gate-keys", default=None,
-                        help="observation keys the gate reads, comma-separated "
-                             "(SkillExtractor(gate_keys=)); default: all features")
+    parser.add_argument("--obs-keys", default=",".join(WANDER_OBS_KEYS))
+    parser.add_argument("--lags", default=",".join(str(v) for v in WANDER_LAGS))
+    parser.add_argument("--labels", choices=("yes", "no"),
+                        default="yes" if WANDER_USE_LABELS else "no",
+                        help="one primitive per recorded label (yes) or unsupervised (no)")
+    parser.add_argument("--extractor", default=json.dumps(WANDER_EXTRACTOR),
+                        help="SkillExtractor options as JSON (default: the recipe, "
+                             "sfm_toolkit.wander_skills.WANDER_EXTRACTOR), e.g. "
+                             '\'{"fit": "tls"}\' for the TLS fit on raw observations')
     parser.add_argument("--skills", type=Path, default=Path("out/wander_skills/skills.json"))
     parser.add_argument("--methods", default="teacher,naive,skill,bc,ppo")
     parser.add_argument("--arenas", type=int, default=20)
@@ -195,9 +180,8 @@ def main() -> None:
     lags = [int(v) for v in args.lags.split(",")]
     methods = [m for m in args.methods.split(",") if m]
     arenas = list(range(args.first_arena, args.first_arena + args.arenas))
-    rank = (None if args.rank is None else args.rank if args.rank == "full"
-            else int(args.rank))
-    gate_keys = None if args.gate_keys is None else [k for k in args.gate_keys.split(",") if k]
+    use_labels = args.labels == "yes"
+    options = json.loads(args.extractor)
     steps = steps_for_minutes(args.minutes)
     result: dict[str, Any] = json.loads(args.out.read_text()) if args.out.exists() else {}
     result.setdefault("methods", {})
@@ -218,20 +202,11 @@ def main() -> None:
     if ("skill" in methods or "bc" in methods) and not args.datasets:
         parser.error("skill and bc need --datasets (the recorded demonstration)")
     if "skill" in methods or "bc" in methods:
-        res, fit_wall, demo_s = extract_skill(args.datasets, keys, lags, args.use_labels,
+        res, fit_wall, demo_s = extract_skill(args.datasets, keys, lags, use_labels, options,
                                               args.skills, args.data_path)
-        if args.fit == "ls":
-            t0 = time.perf_counter()
-            least_squares_library(res.sequences, lags).save(args.skills)
-            fit_wall = time.perf_counter() - t0
-        elif rank is not None or gate_keys is not None:
-            res.library = refit_skill(res.sequences, list(res.library.obs_keys), lags,
-                                      args.use_labels, rank, gate_keys)
-            res.library.save(args.skills)
         result.setdefault("recipes", {})[f"skill{args.tag}"] = {
             "datasets": args.datasets, "obs_keys": keys, "lags": lags,
-            "use_labels": args.use_labels, "fit": args.fit, "demo_seconds": demo_s,
-            "rank": rank, "gate_keys": gate_keys,
+            "use_labels": use_labels, "extractor": options, "demo_seconds": demo_s,
             "n_primitives": len(res.library),
             "primitive_labels": res.library.metadata.get("primitive_labels")}
     if "skill" in methods:
@@ -246,11 +221,11 @@ def main() -> None:
     if "bc" in methods:
         from skill_baselines import fit_bc
 
-        F, A = demonstration_features(res.sequences, keys, lags)
+        F, A = demonstration_features(res.sequences, res.library)
         t0 = time.perf_counter()
         bc = fit_bc(F, A)
         bc_wall = time.perf_counter() - t0
-        makers[f"bc{args.tag}"] = (lambda env: FeaturePolicy(bc, DelayedFeatures(keys, lags)),
+        makers[f"bc{args.tag}"] = (lambda env: FeaturePolicy(bc, LibraryFeatures(res.library)),
                                    True, {
                         "needs": f"{demo_s / 60:.1f} min demonstration",
                          "demo_seconds": demo_s, "train_wall_s": bc_wall,

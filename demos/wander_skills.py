@@ -1,9 +1,10 @@
 """Wander-v0: record 5 minutes of the teacher, extract the wandering skill, replay it, plot.
 
-1. Record the demonstration with ``sfm-record``'s API: 5 episodes of 1 min by the scripted
-   teacher (``--stochastic``: its human noise), seeds ``DEMO_SEED + k`` (new arenas; none of
-   them is an evaluation arena).
-2. Extract with ``sfm-skills extract`` (its ``main``), the recipe's observation keys and lags.
+1. Record the demonstration with ``sfm-record``'s API: one 5-min episode by the scripted
+   teacher (``--stochastic``: its human noise), seed ``DEMO_SEED`` (a new arena; not
+   an evaluation arena).
+2. Extract with ``sfm-skills extract`` (its ``main``) and the recipe's options
+   (``sfm_toolkit.wander_skills.WANDER_EXTRACT_ARGS``).
 3. Replay ``PrimitiveLibrary.load(skills.json).policy(env)`` and the teacher from the same start
    in an arena never seen in the demonstration, and plot both trajectories from above with the
    stalls and jam onsets marked (``out/wander_skills/trajectories.png``).
@@ -41,8 +42,7 @@ from sfm_toolkit.wander_skills import (  # noqa: E402
     DEMO_SEED,
     DEMO_STEPS,
     ENV_ID,
-    WANDER_LAGS,
-    WANDER_OBS_KEYS,
+    WANDER_EXTRACT_ARGS,
     run_arena,
     steps_for_minutes,
 )
@@ -134,9 +134,8 @@ def main() -> None:
     print(f"recorded {DEMO_EPISODES} x {DEMO_STEPS} steps "
           f"({DEMO_EPISODES * DEMO_STEPS * 0.05 / 60:g} min) in {time.perf_counter() - t0:.0f} s")
     skills = args.out / "skills.json"
-    code = skills_main(["extract", *ids, "-o", str(skills), "--overwrite", "--obs-keys",
-                        ",".join(WANDER_OBS_KEYS), "--lags", ",".join(map(str, WANDER_LAGS)),
-                        "--data-path", str(root)])
+    code = skills_main(["extract", *ids, "-o", str(skills), "--overwrite",
+                        *WANDER_EXTRACT_ARGS, "--data-path", str(root)])
     if code:
         raise SystemExit(code)
     lib = PrimitiveLibrary.load(skills)

@@ -3,10 +3,9 @@
 * The extraction recipe that works best (``WANDER_OBS_KEYS``, ``WANDER_LAGS``) and the
   demonstration it is extracted from (``DEMO_*``); see ``docs/wander_skill.md``.
 * Scoring: :func:`run_arena`, :func:`evaluate` (below).
-* Baselines on the same footing: :class:`DelayedFeatures` / :class:`FeaturePolicy` (a model,
-  e.g. behaviour cloning, acting on the skill's delay-embedded features online),
-  :func:`demonstration_features`, :func:`least_squares_library` (per-label least-squares
-  primitives in a ``PrimitiveLibrary``), :func:`make_training_env` (SB3 vectorised workers).
+* Baselines on the same footing: :class:`LibraryFeatures` / :class:`FeaturePolicy` (a model,
+  e.g. behaviour cloning, acting online on the very features the skill's library computes),
+  :func:`demonstration_features`, :func:`make_training_env` (SB3 vectorised workers).
 
 A *controller factory* ``make(env) -> controller`` builds, for one environment, anything with
 SB3's ``predict(obs, state=None, episode_start=None, deterministic=True) -> (action, state)``
@@ -30,20 +29,36 @@ import sfm_envs  # noqa: F401
 from sfm_envs.envs.wander.metrics import EpisodeMetrics, EpisodeRecorder, summarize
 
 __all__ = ["ENV_ID", "run_arena", "evaluate", "steps_for_minutes", "make_training_env",
-           "WANDER_OBS_KEYS", "WANDER_LAGS", "DEMO_SEED", "DEMO_EPISODES", "DEMO_STEPS",
-           "DelayedFeatures", "FeaturePolicy", "demonstration_features", "least_squares_library",
+           "WANDER_OBS_KEYS", "WANDER_LAGS", "WANDER_USE_LABELS", "WANDER_EXTRACTOR",
+           "WANDER_EXTRACT_ARGS", "DEMO_SEED", "DEMO_EPISODES", "DEMO_STEPS",
+           "LibraryFeatures", "FeaturePolicy", "demonstration_features",
            "replay_report"]
 
 ENV_ID = "sfm_envs/Wander-v0"
 
-#: The extraction recipe that works for Wander-v0 (docs/wander_skill.md: the evidence).
+#: The extraction recipe for Wander-v0, chosen on validation arenas 100-111 (docs/wander_skill.md:
+#: the evidence): ``sfm-skills extract DATASET --use-labels --obs-keys ranges,bump,stalled
+#: --lags 0 --fit ls --hinges ranges:0.15,0.3,0.6 --traces "bump:10,40;stalled:10,40"
+#: --gate-keys trace:bump,trace:stalled --action-envelope 0.005`` (:data:`WANDER_EXTRACT_ARGS`).
 WANDER_OBS_KEYS = ("ranges", "bump", "stalled")
-WANDER_LAGS = (0, 10, 20)
+WANDER_LAGS = (0,)
+WANDER_USE_LABELS = True
+WANDER_EXTRACTOR: dict[str, Any] = {
+    "fit": "ls",
+    "hinges": {"ranges": [0.15, 0.3, 0.6]},
+    "traces": {"bump": [10, 40], "stalled": [10, 40]},
+    "gate_keys": ["trace:bump", "trace:stalled"],
+    "action_envelope": 0.005,
+}
+WANDER_EXTRACT_ARGS = ("--use-labels", "--obs-keys", ",".join(WANDER_OBS_KEYS),
+                       "--lags", ",".join(str(v) for v in WANDER_LAGS), "--fit", "ls",
+                       "--hinges", "ranges:0.15,0.3,0.6", "--traces", "bump:10,40;stalled:10,40",
+                       "--gate-keys", "trace:bump,trace:stalled", "--action-envelope", "0.005")
 #: The demonstration: ``sfm-record sfm_envs/Wander-v0 --task wander --device scripted
-#: --stochastic --seed 500 --episodes 5 --max-episode-steps 1200`` (5 x 1 min = 5 min).
+#: --stochastic --seed 500 --episodes 1 --max-episode-steps 6000`` (one 5-min episode).
 DEMO_SEED = 500
-DEMO_EPISODES = 5
-DEMO_STEPS = 1200
+DEMO_EPISODES = 1
+DEMO_STEPS = 6000
 ControllerFactory = Callable[[gym.Env], Any]
 
 
@@ -115,46 +130,38 @@ def evaluate(make: ControllerFactory, arenas: Sequence[int], steps: int, *,
     return summarize(episodes), episodes, wall
 
 
-class DelayedFeatures:
-    """``φ_t = [s_(t-l) for l in lags]`` ``(d_f,)`` from dict observations, online.
+class LibraryFeatures:
+    """The features ``φ_t (d_f,)`` a :class:`primordial.PrimitiveLibrary` acts on, online.
 
-    ``s_t (d_s,)`` is the observation flattened key by key in ``obs_keys`` order; before an
-    episode has ``max(lags)`` steps of past the missing ones are its first observation (the rule
-    of :func:`primordial.data.delay_embed` and of ``PrimitiveLibrary.policy``).
+    Dict observations flattened by the library's ``input_keys`` (its ``obs_keys`` then the
+    gate-only traced keys), through its feature map (hinges, delays, traces:
+    :class:`primordial.features.OnlineFeatures`, reset at ``episode_start``), so a baseline
+    (behaviour cloning) sees exactly what the skill's primitives and gate see.
     """
 
-    def __init__(self, obs_keys: Sequence[str], lags: Sequence[int]) -> None:
-        self.obs_keys = tuple(obs_keys)
-        self.lags = tuple(int(v) for v in lags)
-        self._hist: list[np.ndarray] = []
+    def __init__(self, library: Any) -> None:
+        from primordial.features import OnlineFeatures
+
+        self.library = library
+        self._online = OnlineFeatures(library.feature_map, library.lags,
+                                      int(sum(library.input_dims)))
 
     def flatten(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        """``s_t (d_s,)``."""
-        return np.concatenate([np.asarray(obs[k], dtype=np.float64).reshape(-1)
-                               for k in self.obs_keys])
+        """``s_t (1, d_in)``."""
+        return np.concatenate([np.asarray(obs[k], dtype=np.float64).reshape(1, -1)
+                               for k in self.library.input_keys], axis=1)
 
     def __call__(self, obs: dict[str, np.ndarray], episode_start: bool) -> np.ndarray:
-        s = self.flatten(obs)
-        depth = max(self.lags) + 1
-        if episode_start or not self._hist:
-            self._hist = [s] * depth
-        else:
-            self._hist = [s] + self._hist[:depth - 1]
-        return np.concatenate([self._hist[lag] for lag in self.lags])
-
-    def sequence(self, S: np.ndarray) -> np.ndarray:
-        """``Φ (T, d_f)`` of a recorded sequence ``S (T, d_s)`` (same rule, offline)."""
-        from primordial.data import delay_embed
-
-        return delay_embed(np.asarray(S, dtype=np.float64), self.lags)
+        phi, _ = self._online.step(self.flatten(obs), np.array([bool(episode_start)]))
+        return phi[0]
 
 
 class FeaturePolicy:
-    """SB3-style controller: a model acting on :class:`DelayedFeatures` of the observations
+    """SB3-style controller: a model acting on :class:`LibraryFeatures` of the observations
     (e.g. a behaviour-cloned network with ``predict(Φ (1, d_f)) -> (A (1, d_a), None)``),
     clipped to ``[-1, 1]`` (Wander-v0's action box)."""
 
-    def __init__(self, model: Any, features: DelayedFeatures) -> None:
+    def __init__(self, model: Any, features: LibraryFeatures) -> None:
         self.model = model
         self.features = features
 
@@ -166,35 +173,17 @@ class FeaturePolicy:
         return np.clip(np.asarray(a, dtype=np.float64).reshape(-1), -1.0, 1.0), None
 
 
-def demonstration_features(sequences: Sequence[Any], obs_keys: Sequence[str],
-                           lags: Sequence[int]) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """``[Φ_i (T_i, d_f)]`` and ``[A_i (T_i, d_a)]`` of recorded ``SkillSequence`` episodes
-    (``sfm_toolkit.skills.load_demonstrations``), keys in ``obs_keys`` order."""
-    feats = DelayedFeatures(obs_keys, lags)
+def demonstration_features(sequences: Sequence[Any], library: Any
+                           ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """``[Φ_i (T_i, d_f)]`` (the ``library``'s features, offline) and ``[A_i (T_i, d_a)]`` of
+    recorded ``SkillSequence`` episodes (``sfm_toolkit.skills.load_demonstrations`` with every
+    key of ``library.input_keys``)."""
     F, A = [], []
     for sq in sequences:
-        S = np.concatenate([sq.sensors[:, sq.sensor_slices[k]] for k in obs_keys], axis=1)
-        F.append(feats.sequence(S))
+        F.append(library.features({k: sq.sensors[:, sq.sensor_slices[k]]
+                                   for k in library.input_keys}))
         A.append(np.asarray(sq.actions, dtype=np.float64))
     return F, A
-
-
-def least_squares_library(sequences: Sequence[Any], lags: Sequence[int], ridge: float = 0.0,
-                          **extractor_kwargs: Any) -> Any:
-    """A ``PrimitiveLibrary`` with one primitive per recorded label fitted by least squares
-    (``a = K φ + b``, errors in the actions only) instead of TLS: the supervised
-    ``SkillExtractor(fit="ls", ridge=ridge)`` (``sfm_toolkit.skills.library_from_labels``), with
-    its novelty thresholds, penalty and observation gate. ``ridge=0`` (default): plain least
-    squares, as this function always fitted; ``extractor_kwargs`` (``hinges``, ``traces``,
-    ``gate_keys``, ...) go to the extractor.
-
-    For range sensors the features are exact and full-rank; TLS (errors in the features too)
-    inflates the gains there (docs/wander_skill.md: the evidence). ``sequences``: recorded
-    ``SkillSequence`` episodes (``sfm_toolkit.skills.load_demonstrations``)."""
-    from sfm_toolkit.skills import library_from_labels
-
-    return library_from_labels(sequences, tuple(int(v) for v in lags), fit="ls", ridge=ridge,
-                               **extractor_kwargs)
 
 
 def replay_report(library: Any, episodes: int = 10, seed: int = 1000,

@@ -13,15 +13,17 @@ import pytest
 
 import sfm_envs  # noqa: F401
 from primordial import PrimitiveLibrary
-from primordial.data import delay_embed
 from sfm_envs.envs.wander.metrics import ESCAPE_DISTANCE
 from sfm_envs.recording import record
 from sfm_toolkit.skills import extract
 from sfm_toolkit.wander_skills import (
     ENV_ID,
+    WANDER_EXTRACTOR,
     WANDER_LAGS,
     WANDER_OBS_KEYS,
-    DelayedFeatures,
+    WANDER_USE_LABELS,
+    LibraryFeatures,
+    demonstration_features,
     make_training_env,
     run_arena,
 )
@@ -48,13 +50,20 @@ def test_demonstration_holds_escapes(demo: tuple[str, object]) -> None:
     assert sq.sensors.shape == (600, 16 + 1 + 1)
 
 
-def test_extracted_skill_moves_on_observations_alone(demo: tuple[str, object], tmp_path) -> None:
+def _recipe_library(demo: tuple[str, object]) -> tuple[PrimitiveLibrary, object]:
     ds, root = demo
-    res = extract(ds, obs_keys=WANDER_OBS_KEYS, lags=WANDER_LAGS, data_path=root)
-    path = res.library.save(tmp_path / "skills.json")
-    lib = PrimitiveLibrary.load(path)
+    res = extract(ds, obs_keys=WANDER_OBS_KEYS, lags=WANDER_LAGS, use_labels=WANDER_USE_LABELS,
+                  data_path=root, **WANDER_EXTRACTOR)
+    return res.library, res
+
+
+def test_extracted_skill_moves_on_observations_alone(demo: tuple[str, object], tmp_path) -> None:
+    lib0, _ = _recipe_library(demo)
+    lib = PrimitiveLibrary.load(lib0.save(tmp_path / "skills.json"))
     assert set(lib.obs_keys) == set(WANDER_OBS_KEYS)  # in the recording's key order
     assert lib.lags == tuple(WANDER_LAGS)
+    assert lib.metadata["primitive_labels"] == ["cruise", "back", "turn"]
+    assert all(p.envelope is not None for p in lib)
 
     # an arena the demonstration never saw; the policy gets the env's observations only
     skill, extra = run_arena(lambda env: lib.policy(env), 7, 600, keep_trajectory=True)
@@ -73,16 +82,19 @@ def test_extracted_skill_moves_on_observations_alone(demo: tuple[str, object], t
     assert skill.stuck_fraction < 0.9
 
 
-def test_online_features_equal_offline_embedding() -> None:
-    rng = np.random.default_rng(0)
-    feats = DelayedFeatures(("a", "b"), (0, 2, 5))
-    obs = [{"a": rng.normal(size=3), "b": rng.normal(size=1)} for _ in range(12)]
-    online = np.array([feats(o, episode_start=(t == 0)) for t, o in enumerate(obs)])
-    S = np.array([np.r_[o["a"], o["b"]] for o in obs])
-    np.testing.assert_array_equal(online, delay_embed(S, (0, 2, 5)))
-    # a new episode forgets the past
-    again = feats(obs[5], episode_start=True)
-    np.testing.assert_array_equal(again, np.tile(S[5], 3))
+def test_baseline_features_are_the_librarys_own(demo: tuple[str, object]) -> None:
+    """What behaviour cloning is trained on (offline) and acts on (online) is exactly the
+    skill library's φ: hinges, traces restarted at the episode's start."""
+    lib, res = _recipe_library(demo)
+    F, A = demonstration_features(res.sequences, lib)
+    sq = res.sequences[0]
+    assert F[0].shape == (len(sq.actions), lib.d_f) and A[0].shape == (len(sq.actions), 2)
+    online = LibraryFeatures(lib)
+    obs = [{k: sq.sensors[t, sq.sensor_slices[k]] for k in lib.input_keys} for t in range(80)]
+    got = np.array([online(o, episode_start=(t == 0)) for t, o in enumerate(obs)])
+    np.testing.assert_allclose(got, F[0][:80], atol=1e-12)
+    # a new episode restarts the traces and the history
+    np.testing.assert_allclose(online(obs[0], episode_start=True), F[0][0], atol=1e-12)
 
 
 def test_vectorised_envs_and_ppo_smoke(tmp_path) -> None:
@@ -109,53 +121,3 @@ def test_vectorised_envs_and_ppo_smoke(tmp_path) -> None:
     a, _ = loaded.predict(o, deterministic=True)
     assert a.shape == (2,) and np.all(np.isfinite(a))
     env.close()
-
-
-def test_least_squares_library_round_trips_and_acts(demo: tuple[str, object], tmp_path) -> None:
-    from sfm_toolkit.skills import load_demonstrations
-    from sfm_toolkit.wander_skills import least_squares_library
-
-    ds, root = demo
-    seqs = load_demonstrations(ds, WANDER_OBS_KEYS, data_path=root)
-    lib = least_squares_library(seqs, WANDER_LAGS)
-    assert lib.metadata["primitive_labels"] == ["cruise", "back", "turn"]
-    # each primitive is the least-squares fit on its own steps: residuals orthogonal to φ
-    F = delay_embed(seqs[0].sensors, WANDER_LAGS)
-    lab = np.asarray(seqs[0].labels, dtype=str)
-    p = lib[0]
-    m = lab == "cruise"
-    R = seqs[0].actions[m] - F[m] @ p.K_.T - p.b_
-    assert np.abs(R.mean(0)).max() < 1e-8
-    assert np.abs(F[m].T @ R).max() / m.sum() < 1e-8
-    back = lib[1]
-    np.testing.assert_allclose(back.predict_features(F[lab == "back"]).mean(0),
-                               seqs[0].actions[lab == "back"].mean(0), atol=1e-8)
-    again = PrimitiveLibrary.load(lib.save(tmp_path / "ls.json"))
-    np.testing.assert_array_equal(again[0].K_, lib[0].K_)
-    env = gym.make(ENV_ID, arena_seed=7)
-    obs, _ = env.reset(seed=7)
-    pol = again.policy(env)
-    a, _ = pol.predict(obs)
-    assert a.shape == (2,) and np.all(np.abs(a) <= 1.0)
-    env.close()
-
-
-def test_sfm_skills_extract_and_replay_on_wander(demo: tuple[str, object], tmp_path,
-                                                 capsys: pytest.CaptureFixture) -> None:
-    from sfm_cli.skills import main
-
-    ds, root = demo
-    out = tmp_path / "skills.json"
-    assert main(["extract", ds, "-o", str(out), "--obs-keys", ",".join(WANDER_OBS_KEYS),
-                 "--lags", ",".join(map(str, WANDER_LAGS)), "--data-path", str(root)]) == 0
-    lib = PrimitiveLibrary.load(out)
-    assert lib.lags == tuple(WANDER_LAGS) and lib.d_a == 2
-    capsys.readouterr()
-    assert main(["replay", ENV_ID, str(out), "--episodes", "2", "--seed", "7",
-                 "--env-kwargs", '{"max_episode_steps": 300}']) == 0
-    text = capsys.readouterr().out
-    assert text.startswith("2 arena(s) x 0.25 min: coverage ")
-    assert "arena 7:" in text and "arena 8:" in text and "steps acted by each primitive" in text
-    # bad input: a key the recording does not have
-    assert main(["extract", ds, "-o", str(tmp_path / "x.json"), "--obs-keys", "gauges",
-                 "--data-path", str(root)]) == 2
