@@ -79,7 +79,17 @@ class Model:
         self.n = float(n)
         self.gram = gram
         self.rank = tls["rank"]
-        self.chol = np.linalg.cholesky(self.cov)
+        try:
+            self.chol = np.linalg.cholesky(self.cov)
+        except np.linalg.LinAlgError:
+            # W G Wᵀ is PSD in exact arithmetic; with huge TLS gains (features of tiny spread,
+            # e.g. hinges rarely active) cancellation can leave it indefinite: project it back,
+            # flooring the eigenvalues relative to the largest (such a model costs so much that
+            # the DP never picks it, but it must stay defined)
+            w, V = np.linalg.eigh(0.5 * (self.cov + self.cov.T))
+            w = np.maximum(w, max(COV_FLOOR, 1e-12 * float(np.abs(w).max())))
+            self.cov = (V * w) @ V.T
+            self.chol = np.linalg.cholesky(self.cov)
         self.logdet = 2.0 * float(np.sum(np.log(np.diag(self.chol))))
 
     def quad(self) -> np.ndarray:

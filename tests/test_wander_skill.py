@@ -121,3 +121,4 @@ def test_vectorised_envs_and_ppo_smoke(tmp_path) -> None:
     a, _ = loaded.predict(o, deterministic=True)
     assert a.shape == (2,) and np.all(np.isfinite(a))
     env.close()
+

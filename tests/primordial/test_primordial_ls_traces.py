@@ -279,3 +279,21 @@ def test_frame_change_refuses_a_primitive_on_hinge_features(demo):
     p = _extract(demo)[0]
     with pytest.raises(PrimordialError, match="re-extract"):
         change_frame(p, np.eye(3), act=slice(0, 2))
+
+
+def test_segment_model_of_an_indefinite_residual_gram_is_projected_back():
+    """A local-fit Gram captured from the unsupervised Wander extraction on hinge and trace
+    features (5-min demonstration, seed 500): the TLS gains are so large that ``W G Wᵀ / n``
+    comes out indefinite by cancellation; the model projects it back to a PSD covariance."""
+    from pathlib import Path
+
+    from primordial.primitive import COV_FLOOR
+    from primordial.segmentation import Model
+
+    data = np.load(Path(__file__).parent / "data" / "indefinite_gram.npz")
+    gram, d_f = data["gram"], int(data["d_f"])
+    m = Model(gram, d_f)
+    raw = m.W @ gram @ m.W.T / gram[-1, -1] + COV_FLOOR * np.eye(m.W.shape[0])
+    with pytest.raises(np.linalg.LinAlgError):  # the case the projection is for
+        np.linalg.cholesky(raw)
+    assert np.all(np.linalg.eigvalsh(m.cov) > 0) and np.isfinite(m.logdet)
