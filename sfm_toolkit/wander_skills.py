@@ -39,7 +39,7 @@ ENV_ID = "sfm_envs/Wander-v0"
 #: The extraction recipe for Wander-v0, chosen on validation arenas 100-111 (docs/wander_skill.md:
 #: the evidence): ``sfm-skills extract DATASET --use-labels --obs-keys ranges,bump,stalled
 #: --lags 0 --fit ls --hinges ranges:0.15,0.3,0.6 --traces "bump:10,40;stalled:10,40"
-#: --gate-keys trace:bump,trace:stalled --action-envelope 0.005`` (:data:`WANDER_EXTRACT_ARGS`).
+#: --gate-keys trace:bump,trace:stalled --action-envelope 0.03`` (:data:`WANDER_EXTRACT_ARGS`).
 WANDER_OBS_KEYS = ("ranges", "bump", "stalled")
 WANDER_LAGS = (0,)
 WANDER_USE_LABELS = True
@@ -48,12 +48,12 @@ WANDER_EXTRACTOR: dict[str, Any] = {
     "hinges": {"ranges": [0.15, 0.3, 0.6]},
     "traces": {"bump": [10, 40], "stalled": [10, 40]},
     "gate_keys": ["trace:bump", "trace:stalled"],
-    "action_envelope": 0.005,
+    "action_envelope": 0.03,
 }
 WANDER_EXTRACT_ARGS = ("--use-labels", "--obs-keys", ",".join(WANDER_OBS_KEYS),
                        "--lags", ",".join(str(v) for v in WANDER_LAGS), "--fit", "ls",
                        "--hinges", "ranges:0.15,0.3,0.6", "--traces", "bump:10,40;stalled:10,40",
-                       "--gate-keys", "trace:bump,trace:stalled", "--action-envelope", "0.005")
+                       "--gate-keys", "trace:bump,trace:stalled", "--action-envelope", "0.03")
 #: The demonstration: ``sfm-record sfm_envs/Wander-v0 --task wander --device scripted
 #: --stochastic --seed 500 --episodes 1 --max-episode-steps 6000`` (one 5-min episode).
 DEMO_SEED = 500
