@@ -97,7 +97,7 @@ def plot_curve(curve_path: Path, skill_path: Path, path: Path) -> bool:
     levels = dict(curve.get("reference", {}))
     if skill_path.exists():
         ms = json.loads(skill_path.read_text())["methods"]
-        for name, label in (("skill", "skill"), ("skill_sup", "skill (labels)"), ("bc", "bc")):
+        for name, label in (("skill", "skill"), ("bc", "bc"), ("skill_v1", "first recipe")):
             if "on_ppo_eval_protocol" in ms.get(name, {}):
                 levels[label] = ms[name]["on_ppo_eval_protocol"]
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
