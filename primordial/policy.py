@@ -132,6 +132,12 @@ class LibraryPolicy:
         self._features.reset()
         self._alpha = None
 
+    def features(self, obs: Any, episode_start: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """One step of the library's features: ``(Φ (B, d_f), starts (B,) bool)`` for a
+        (batch of) observation(s), advancing the history and traces (what :meth:`predict` acts
+        on; a baseline can learn on exactly these)."""
+        return self._features.step(self._flatten(obs), episode_start)
+
     def predict(self, obs: Any, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, None]:
         """``(action, None)``: ``(d_a,)`` for one observation, ``(B, d_a)`` for a batch."""
@@ -140,9 +146,8 @@ class LibraryPolicy:
             else all(np.asarray(obs[k]).shape == (self._shapes or {}).get(k, (-1,))
                      or (self._shapes is None and np.ndim(obs[k]) <= 1)
                      for k in lib.input_keys if isinstance(obs, Mapping) and k in obs)
-        x = self._flatten(obs)
-        B = x.shape[0]
-        F, start = self._features.step(x, episode_start)
+        F, start = self.features(obs, episode_start)
+        B = F.shape[0]
         gate = lib.gate_model
         if gate is None:
             z = np.zeros(B, dtype=int)

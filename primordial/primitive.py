@@ -22,7 +22,6 @@ singular-value gap among the first ``d_f`` (the action block adds no dimension o
 from __future__ import annotations
 
 import warnings
-from collections import deque
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -315,7 +314,6 @@ class Primitive:
         self.gap_ = float(gap)
         self.n_samples_ = int(n_samples)
         self.noise_std_ = float(noise_std)
-        self._history: deque | None = None
         self._online: OnlineFeatures | None = None
         self._chol = np.linalg.cholesky(self.residual_cov_)
         if envelope is not None and envelope.d_a != d_a:
@@ -404,32 +402,23 @@ class Primitive:
         if not self._is_single(obs):
             return self.act_features(self.features(obs)), None
         fm = self.feature_map
-        if fm is not None:
-            if isinstance(obs, Mapping):
-                obs = {k: np.asarray(obs[k], dtype=np.float64).reshape(1, -1)
-                       for k in fm.input_keys if k in obs}
-            S = fm.flatten(obs, "obs")
-            if self._online is None:
-                self._online = fm.online(self.lags)
-            phi, _ = self._online.step(S, bool(np.any(episode_start)))
-            return self._bounded(self.K_ @ phi[0] + self.b_), None
+        keys = fm.input_keys if fm is not None else self.obs_keys
         if isinstance(obs, Mapping):  # one step: each value (d_k,) becomes a row (1, d_k)
             obs = {k: np.asarray(obs[k], dtype=np.float64).reshape(1, -1)
-                   for k in (self.obs_keys or obs)}
-        s = flatten_observations(obs, self.obs_keys, self.obs_dims, "obs")[0]
-        if s.shape[0] != self.d_s:
-            raise PrimordialError(f"obs has {s.shape[0]} channels; expected d_s={self.d_s}.")
-        depth = max(self.lags) + 1
-        if self._history is None or bool(np.any(episode_start)):
-            self._history = deque([s] * depth, maxlen=depth)
+                   for k in (keys or obs) if fm is None or k in obs}
+        if fm is not None:
+            S = fm.flatten(obs, "obs")
         else:
-            self._history.appendleft(s)
-        phi = np.concatenate([self._history[lag] for lag in self.lags])
-        return self._bounded(self.K_ @ phi + self.b_), None
+            S = flatten_observations(obs, self.obs_keys, self.obs_dims, "obs")
+            if S.shape[1] != self.d_s:
+                raise PrimordialError(f"obs has {S.shape[1]} channels; expected d_s={self.d_s}.")
+        if self._online is None:
+            self._online = OnlineFeatures(fm, self.lags, S.shape[1])
+        phi, _ = self._online.step(S, bool(np.any(episode_start)))
+        return self._bounded(self.K_ @ phi[0] + self.b_), None
 
     def reset(self) -> None:
         """Forget the history buffer (the next single observation starts an episode)."""
-        self._history = None
         self._online = None
 
     # -- serialisation ----------------------------------------------------------------------

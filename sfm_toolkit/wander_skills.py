@@ -131,28 +131,17 @@ def evaluate(make: ControllerFactory, arenas: Sequence[int], steps: int, *,
 
 
 class LibraryFeatures:
-    """The features ``φ_t (d_f,)`` a :class:`primordial.PrimitiveLibrary` acts on, online.
-
-    Dict observations flattened by the library's ``input_keys`` (its ``obs_keys`` then the
-    gate-only traced keys), through its feature map (hinges, delays, traces:
-    :class:`primordial.features.OnlineFeatures`, reset at ``episode_start``), so a baseline
-    (behaviour cloning) sees exactly what the skill's primitives and gate see.
+    """The features ``φ_t (d_f,)`` a :class:`primordial.PrimitiveLibrary` acts on, online: the
+    library policy's own :meth:`primordial.policy.LibraryPolicy.features` (hinges, delays,
+    traces, reset at ``episode_start``), so a baseline (behaviour cloning) sees exactly what the
+    skill's primitives and gate see.
     """
 
     def __init__(self, library: Any) -> None:
-        from primordial.features import OnlineFeatures
-
-        self.library = library
-        self._online = OnlineFeatures(library.feature_map, library.lags,
-                                      int(sum(library.input_dims)))
-
-    def flatten(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        """``s_t (1, d_in)``."""
-        return np.concatenate([np.asarray(obs[k], dtype=np.float64).reshape(1, -1)
-                               for k in self.library.input_keys], axis=1)
+        self._policy = library.policy()
 
     def __call__(self, obs: dict[str, np.ndarray], episode_start: bool) -> np.ndarray:
-        phi, _ = self._online.step(self.flatten(obs), np.array([bool(episode_start)]))
+        phi, _ = self._policy.features(obs, np.array([bool(episode_start)]))
         return phi[0]
 
 
