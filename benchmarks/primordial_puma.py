@@ -51,6 +51,7 @@ import gymnasium as gym
 import numpy as np
 
 import sfm_envs  # noqa: F401 - registers the environments
+from benchmarks._results import add_arguments, require, save_result
 from demos.puma_primitives import (
     PUMA,
     calibrate_sensor,
@@ -70,6 +71,11 @@ from sfm_toolkit.skills import (
     true_controller,
 )
 
+DEPENDS_ON = ["benchmarks/skill_baselines.py", "demos/puma_primitives.py", "primordial",
+              "sfm_toolkit/skills.py", "sfm_toolkit/puma_skills.py",
+              "sfm_toolkit/episode_offsets.py", "sfm_envs/envs/puma_wrist.py",
+              "sfm_envs/operators", "sfm_envs/sensors.py", "sfm_envs/robots", "sfm_envs/sim.py",
+              "calibration", "demos/calibrate_wrist.py"]
 DT = 0.02
 NOISE_COUNTS = 2.0  # the gauges' noise (StrainGaugeSensor default), for the excited dimension
 TOOL = {"payload_mass": 0.5, "payload_offset": [0.0, 0.0, 0.04]}
@@ -80,7 +86,8 @@ def say(text: str = "") -> None:
 
 
 # -- datasets ----------------------------------------------------------------------------------
-def datasets(data: Path, n_train: int, n_test: int, n_mating: int) -> dict[str, str]:
+def datasets(data: Path, n_train: int, n_test: int, n_mating: int,
+             n_tool: int = 20) -> dict[str, str]:
     ids = {}
     for kind in ("guarded_move", "accommodate", "mating"):
         n = n_mating if kind == "mating" else n_train
@@ -89,7 +96,7 @@ def datasets(data: Path, n_train: int, n_test: int, n_mating: int) -> dict[str, 
         ids[kind + "/test"] = record_demonstrations(
             data, f"sfm/bench-{kind.replace('_', '-')}/test-v0", kind, n_test, seed=500)
     ids["tool"] = record_demonstrations(data, "sfm/bench-guarded-move-tool/train-v0",
-                                        "guarded_move", 20, seed=0, env_kwargs=TOOL)
+                                        "guarded_move", n_tool, seed=0, env_kwargs=TOOL)
     return ids
 
 
@@ -308,7 +315,7 @@ def replay_section(ids: dict[str, str], data: Path, starts: list[int], seconds: 
 
 
 def recognition_section(ids: dict[str, str], data: Path, seconds: float, delay: int,
-                        controllers: dict[str, Any]) -> dict[str, Any]:
+                        controllers: dict[str, Any], em: bool = True) -> dict[str, Any]:
     seqs = first_n_seconds(load_demonstrations(ids["mating"], data_path=data), seconds)
     lib = library_from_labels(seqs, [delay])
     lib.metadata["primitive_labels"] = ["guarded_move", "accommodate"]
@@ -329,7 +336,9 @@ def recognition_section(ids: dict[str, str], data: Path, seconds: float, delay: 
         return float(np.mean(t == q)), float(np.mean((t == q)[differ]))
 
     gate = np.concatenate([names[lib.gate({"gauges": sq.sensors})] for sq in test])
-    em = em_agreement(seqs, test, delay, t, differ)
+    if not em:
+        say("  (EM anchor skipped: --no-em or --smoke)")
+    em = em_agreement(seqs, test, delay, t, differ) if em else None
     # a set-up the library never saw: guarded moves with the 0.5 kg tool (another tare, so
     # another offset for the untared primitives) should be novel
     novel_tool = float(np.mean(named(load_demonstrations(ids["tool"], data_path=data))
@@ -400,8 +409,8 @@ def frame_section(ids: dict[str, str], data: Path, starts: list[int], seconds: f
                                                   seconds), [delay])
         from sfm_toolkit.skills import _provenance
 
-        lib.metadata.update(_provenance(first_n_seconds(load_demonstrations(
-            ds, data_path=data), seconds), data))
+        seqs = first_n_seconds(load_demonstrations(ds, data_path=data), seconds)
+        lib.metadata.update(_provenance(seqs, data, list(seqs[0].sensor_keys)))
         rows = []
         for surface in ("table", "wall"):
             env = gym.make(PUMA, task="guarded_move", surface=surface, **kw)
@@ -480,20 +489,34 @@ def main(argv: list[str] | None = None) -> int:
                         help="20 starts, fewer curve points, 60 s calibration waves")
     parser.add_argument("--only", default="all",
                         help="comma list of: curve, replay, recognition, frame, sensor")
+    parser.add_argument("--no-em", action="store_true",
+                        help="recognition without the EM anchor (needs the bench extra)")
+    add_arguments(parser)
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
+    only = set(args.only.split(",")) if args.only != "all" else {
+        "curve", "replay", "recognition", "frame", "sensor"}
+    if "recognition" in only and not args.no_em and not args.smoke:
+        # before the minute of recording: the EM anchor of the recognition figures
+        require("dynamax", "bench", "the recognition section's EM anchor (--no-em skips it)")
+    if args.smoke:  # tiny sizes, its own folder (datasets are cached by id under --out)
+        if args.out == parser.get_default("out"):
+            args.out = Path("out/bench_primordial_smoke")
+        args.starts, args.seconds = 2, 4.0
     args.out.mkdir(parents=True, exist_ok=True)
     data = args.out / "datasets"
     starts = list(range(1000, 1000 + (20 if args.quick else args.starts)))
-    ids = datasets(data, n_train=60, n_test=20, n_mating=40)
+    sizes = dict(n_train=3, n_test=2, n_mating=3, n_tool=2) if args.smoke else dict(
+        n_train=60, n_test=20, n_mating=40)
+    ids = datasets(data, **sizes)
     say(f"datasets ready in {data} ({time.perf_counter() - t0:.0f} s)")
     env = gym.make(PUMA, task="guarded_move")
     controllers = {t: true_controller(env, t) for t in ("guarded_move", "accommodate")}
     env.close()
-    only = set(args.only.split(",")) if args.only != "all" else {
-        "curve", "replay", "recognition", "frame", "sensor"}
     report: dict[str, Any] = {}
     counts = [1, 2, 5, 10, 20, 40, 60] if args.quick else [1, 2, 3, 5, 8, 12, 16, 20, 30, 45, 60]
+    if args.smoke:
+        counts = [1, 3]
     delay = 4
     if "curve" in only:
         report["extraction"] = extraction_curve(ids, data, controllers, counts)
@@ -501,13 +524,18 @@ def main(argv: list[str] | None = None) -> int:
     if "replay" in only:
         report["replay"] = replay_section(ids, data, starts, args.seconds, delay)
     if "recognition" in only:
-        report["recognition"] = recognition_section(ids, data, args.seconds, delay, controllers)
+        report["recognition"] = recognition_section(ids, data, args.seconds, delay, controllers,
+                                                    em=not (args.no_em or args.smoke))
     if "frame" in only:
         report["frame"] = frame_section(ids, data, starts, args.seconds, delay)
     if "sensor" in only:
         report["sensor"] = sensor_section(ids, data, args.out, starts, args.seconds, delay,
-                                          60.0 if args.quick else 180.0)
+                                          5.0 if args.smoke else 60.0 if args.quick else 180.0)
     (args.out / "report.json").write_text(json.dumps(report, indent=1, default=str))
+    report["arguments"] = {k: str(v) for k, v in vars(args).items()}
+    report["seconds"] = time.perf_counter() - t0
+    if args.only == "all" and not args.quick:
+        save_result("primordial_puma", report, DEPENDS_ON, args)
     say(f"\ntotal {time.perf_counter() - t0:.0f} s (shared machine: timings are noisy); "
         f"report in {args.out / 'report.json'}")
     return 0
