@@ -1,20 +1,51 @@
-"""GUI test helpers: wait on a condition; a command on an X display with a terminal."""
+"""GUI test helpers: wait on a condition; a command on an X display with a terminal; the
+keyboard recorder with each action it takes reported on stdout."""
 
 from __future__ import annotations
 
 import fcntl
 import os
 import pty
-import re
 import struct
 import subprocess
+import sys
 import termios
 import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+ACTION_TAG = b"gui-test action:"
+# ``sfm-record`` (the console script calls record_main, as here), with KeyboardDevice.action
+# wrapped to print each action it returns before the recorder steps with it. Device, GUI and
+# recorder are the real ones; the print only lets the harness see on which step PyBullet
+# reported a key down or up (nothing else tells while the recorder runs).
+SPY = f"""
+import sys
+from sfm_envs.recording.cli import record_main
+from sfm_envs.teleop.keyboard import KeyboardDevice
+
+_action = KeyboardDevice.action
+
+
+def action(self, obs):
+    a = _action(self, obs)
+    print({ACTION_TAG.decode()!r}, *(repr(float(v)) for v in a), flush=True)
+    return a
+
+
+KeyboardDevice.action = action
+sys.argv[0] = "sfm-record"
+sys.exit(record_main())
+"""
+
+
+def spied_record(args: Sequence[str]) -> list[str]:
+    """The command line of ``sfm-record *args`` with the keyboard's actions on stdout."""
+    return [sys.executable, "-c", SPY, *args]
 
 
 def wait_for(condition: Callable[[], object], timeout: float, what: str,
@@ -45,10 +76,12 @@ def free_display() -> int:
 
 
 class GuiProcess:
-    """A command run on ``display`` with its stderr on a pseudo-terminal, as in a person's shell.
+    """A command run on ``display`` with its stderr on a pseudo-terminal, as in a person's shell
+    (the recorder draws its progress bar there).
 
-    The recorder's progress bar (``steps=N``) only appears on a terminal; it is how the test
-    knows that the teleoperation loop is running and how many steps it has taken.
+    Lines of stdout that start with :data:`ACTION_TAG` (see :data:`SPY`) are kept apart, as
+    the actions the keyboard device returned, in order: with one episode, entry ``k`` is the
+    action of its step ``k``.
     """
 
     def __init__(self, cmd: Sequence[str], display: str) -> None:
@@ -63,6 +96,7 @@ class GuiProcess:
         self._master = master
         self._out: list[bytes] = []
         self._err: list[bytes] = []
+        self._actions: list[list[float]] = []
         self._threads = [threading.Thread(target=self._read_pty, daemon=True),
                          threading.Thread(target=self._read_stdout, daemon=True)]
         for t in self._threads:
@@ -81,7 +115,10 @@ class GuiProcess:
     def _read_stdout(self) -> None:
         assert self.proc.stdout is not None
         for line in iter(self.proc.stdout.readline, b""):
-            self._out.append(line)
+            if line.startswith(ACTION_TAG):
+                self._actions.append([float(v) for v in line[len(ACTION_TAG):].split()])
+            else:
+                self._out.append(line)
 
     @property
     def stdout(self) -> str:
@@ -92,12 +129,13 @@ class GuiProcess:
         return b"".join(self._err).decode(errors="replace")
 
     def log(self) -> str:
-        return f"--- stdout ---\n{self.stdout[-4000:]}\n--- stderr ---\n{self.stderr[-4000:]}"
+        return (f"--- {len(self._actions)} actions seen ---\n--- stdout ---\n"
+                f"{self.stdout[-4000:]}\n--- stderr ---\n{self.stderr[-4000:]}")
 
-    def steps(self) -> int:
-        """The last step count the progress bar showed (0 before the first)."""
-        found = re.findall(r"steps=(\d+)", self.stderr)
-        return int(found[-1]) if found else 0
+    def actions(self) -> np.ndarray:
+        """The actions the keyboard device returned so far, ``(steps, action_dim)`` float32."""
+        rows = list(self._actions)  # a snapshot: the reader thread appends
+        return np.array(rows, dtype=np.float32).reshape(len(rows), len(rows[0]) if rows else 0)
 
     def xdotool(self, *args: str) -> str:
         out = subprocess.run(["xdotool", *args], env=dict(os.environ, DISPLAY=self.display),
