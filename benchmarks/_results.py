@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """``--smoke`` and ``--results-dir`` (see the module docstring)."""
     parser.add_argument("--smoke", action="store_true",
                         help="tiny sizes, seconds: checks the benchmark runs (make test)")
-    parser.add_argument("--results-dir", type=Path, default=None,
+    parser.add_argument("--results-dir", default=None,
                         help="where the result JSON goes (default benchmarks/results, or "
                              "$SFM_RESULTS_DIR; a --smoke run without it saves nothing)")
     return parser
@@ -211,3 +211,29 @@ def require(module: str, extra: str, what: str) -> None:
     if importlib.util.find_spec(module) is None:
         sys.exit(f"{what} needs the '{extra}' extra ({module} is not installed): "
                  f"pip install -c constraints.txt -e '.[{extra}]'")
+
+
+class Capture:
+    """Tee of ``sys.stdout``: what a benchmark prints, kept for its saved result
+    (``Capture.start()`` ... ``text = cap.stop()``)."""
+
+    def __init__(self) -> None:
+        self.parts: list[str] = []
+        self._out = sys.stdout
+
+    @classmethod
+    def start(cls) -> Capture:
+        cap = cls()
+        sys.stdout = cap  # type: ignore[assignment]
+        return cap
+
+    def write(self, s: str) -> int:
+        self.parts.append(s)
+        return self._out.write(s)
+
+    def flush(self) -> None:
+        self._out.flush()
+
+    def stop(self) -> str:
+        sys.stdout = self._out
+        return "".join(self.parts)

@@ -27,9 +27,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks._results import Capture, add_arguments, save_result  # noqa: E402
 from calibration import LeastSquaresCalibrator, ShapeFromMotionCalibrator  # noqa: E402
 from calibration.metrics import frame_free_rmse, rmse_per_axis, table1  # noqa: E402
 from sfm_envs.sensors import StrainGaugeSensor  # noqa: E402
+
+DEPENDS_ON = ["calibration", "sfm_envs/sensors.py"]
+FIT_TIMES: dict[str, dict[str, list[float]]] = {}  # part 4, every repeat (s): the spread
 
 G = 9.81
 NOISE_LEVELS = {"low (2 counts)": 2.0, "high (8 counts)": 8.0}
@@ -214,18 +218,21 @@ def part3(seeds: int, n: int) -> None:
     print(f"   (medians over {seeds} sensors; calibration mass 1.000 kg weighed as 1.005 kg)")
 
 
-def part4(repeats: int = 3) -> None:
+def part4(repeats: int = 3, sizes: tuple[int, ...] = (10_000, 100_000, 1_000_000)) -> None:
     print("\n== 4. fit time (p = 8, bias, default refinement) vs one Z.T @ Z; target <= 10x "
           "at 1e6 ==")
     sensor = StrainGaugeSensor(seed=0, noise_std=2.0)
-    for n in (10_000, 100_000, 1_000_000):
+    for n in sizes:
         rng = np.random.default_rng(n)
         Z = force_readings(sensor, G * directions(rng, n), rng)
-        gram = min(_timed(lambda Z=Z: Z.T @ Z) for _ in range(repeats))
+        times = FIT_TIMES[str(n)] = {"gram": [_timed(lambda Z=Z: Z.T @ Z)
+                                              for _ in range(repeats)]}
+        gram = min(times["gram"])
         fits = {}
         for refine in ("none", "radial", "orthogonal"):
             cal = ShapeFromMotionCalibrator(bias=True, refine=refine)
-            fits[refine] = min(_timed(lambda cal=cal, Z=Z: cal.fit(Z)) for _ in range(repeats))
+            times[refine] = [_timed(lambda cal=cal, Z=Z: cal.fit(Z)) for _ in range(repeats)]
+            fits[refine] = min(times[refine])
         default = ShapeFromMotionCalibrator().fit(Z).diagnostics_["refinement"]
         print(f"   n = {n:>9,d}: Z.T@Z {gram * 1e3:8.2f} ms | fit linear {fits['none'] * 1e3:8.1f}"
               f" ms ({fits['none'] / gram:5.1f}x) | radial {fits['radial'] * 1e3:8.1f} ms "
@@ -244,10 +251,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--n", type=int, default=2000, help="waving samples per calibration")
     parser.add_argument("--parts", default="1234")
-    parser.add_argument("--quick", action="store_true", help="part 3 only, 5 seeds (make demo)")
+    parser.add_argument("--quick", action="store_true", help="part 3 only, 5 seeds")
+    parser.add_argument("--repeats", type=int, default=5,
+                        help="part 4: timed repeats per fit (best and spread printed)")
+    add_arguments(parser)
     args = parser.parse_args(argv)
     if args.quick:
         args.parts, args.seeds = "3", 5
+    if args.smoke:
+        args.seeds, args.n, args.repeats = 1, 300, 1
+    cap = Capture.start()
     t0 = time.perf_counter()
     if "1" in args.parts:
         part1(args.seeds, args.n)
@@ -256,8 +269,14 @@ def main(argv: list[str] | None = None) -> None:
     if "3" in args.parts:
         part3(args.seeds, args.n)
     if "4" in args.parts:
-        part4()
+        part4(args.repeats, (10_000,) if args.smoke else (10_000, 100_000, 1_000_000))
+        for n, t in FIT_TIMES.items():
+            ratios = sorted(f / g for f, g in zip(t["none"], t["gram"], strict=True))
+            print(f"   n = {int(n):>9,d}: linear fit / Z.T@Z per repeat {ratios[0]:.1f}-"
+                  f"{ratios[-1]:.1f}x over {len(ratios)} repeats")
     print(f"\n(total {time.perf_counter() - t0:.1f} s)")
+    save_result("calibration_accuracy", {"arguments": vars(args), "fit_times": FIT_TIMES,
+                                         "stdout": cap.stop()}, DEPENDS_ON, args)
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from calibration_accuracy import G, directions, tilt  # noqa: E402
 
+from benchmarks._results import Capture, add_arguments, save_result  # noqa: E402
 from calibration import (  # noqa: E402
     CollaborativeCalibrator,
     LeastSquaresCalibrator,
@@ -37,6 +38,8 @@ from calibration import (  # noqa: E402
 )
 from calibration.metrics import best_similarity  # noqa: E402
 from sfm_envs.sensors import StrainGaugeSensor  # noqa: E402
+
+DEPENDS_ON = ["calibration", "sfm_envs/sensors.py", "benchmarks/calibration_accuracy.py"]
 
 RANGE = (0.5, 30.0)
 BINS = ((0.5, 5.0), (5.0, 15.0), (15.0, 30.0))
@@ -128,7 +131,11 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--n", type=int, default=3000, help="samples per session")
+    add_arguments(parser)
     args = parser.parse_args(argv)
+    if args.smoke:
+        args.seeds, args.n = 2, 400
+    cap = Capture.start()
     t0 = time.perf_counter()
     header = "all 0.5-30 N | 0.5-5 N | 5-15 N | 15-30 N"
     for varying in (True, False):
@@ -159,6 +166,8 @@ def main(argv: list[str] | None = None) -> None:
             its = np.median([r[f"iterations_{method}"] for r in runs])
             print(f"   {method:11s}: median {ms:7.1f} ms per fit, iterations {its:.0f}")
     print(f"\n(total {time.perf_counter() - t0:.1f} s)")
+    save_result("collaborative", {"arguments": vars(args), "stdout": cap.stop()}, DEPENDS_ON,
+                args)
 
 
 if __name__ == "__main__":

@@ -30,7 +30,9 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import sys
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -38,6 +40,11 @@ import numpy as np
 import sfm_envs  # noqa: F401
 from sfm_envs.envs.puma_wrist import TASKS
 from sfm_envs.operators import make_operator
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks._results import Capture, add_arguments, save_result  # noqa: E402
+
+DEPENDS_ON = ["sfm_envs"]
 
 ENV_ID = "sfm_envs/PumaWrist-v0"
 
@@ -206,7 +213,19 @@ def main() -> None:
                         help="override the environment's physics substeps per step")
     parser.add_argument("--env", choices=("all", "puma", "wander"), default="all",
                         help="which environments to time")
+    add_arguments(parser)
     args = parser.parse_args()
+    if args.smoke:
+        args.steps, args.repeats = 50, 1
+    cap = Capture.start()
+    try:
+        _run(args)
+    finally:
+        text = cap.stop()
+    save_result("env_throughput", {"arguments": vars(args), "stdout": text}, DEPENDS_ON, args)
+
+
+def _run(args: argparse.Namespace) -> None:
     if args.substeps is not None:
         ENV_KWARGS["substeps"] = args.substeps
     pinned = "no"

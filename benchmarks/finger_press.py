@@ -35,7 +35,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import sfm_envs  # noqa: E402, F401
+from benchmarks._results import Capture, add_arguments, save_result  # noqa: E402
 from sfm_envs.operators import make_operator  # noqa: E402
+
+DEPENDS_ON = ["sfm_envs/envs/finger_press.py", "sfm_envs/operators", "sfm_envs/sensors.py",
+              "sfm_envs/sim.py", "calibration"]
 
 ENV_ID = "sfm_envs/FingerPress-v0"
 BINS = ((0.5, 5.0), (5.0, 15.0), (15.0, 31.0))
@@ -131,7 +135,11 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--calibrate", action="store_true")
+    add_arguments(parser)
     args = parser.parse_args(argv)
+    if args.smoke:
+        args.steps = 300
+    cap = Capture.start()
     t0 = time.perf_counter()
     for coupling in ("dome", "ujoint"):
         coverage(coupling, args.steps)
@@ -150,6 +158,8 @@ def main(argv: list[str] | None = None) -> None:
             finally:
                 env.close()
     print(f"\n(total {time.perf_counter() - t0:.1f} s)")
+    save_result("finger_press", {"arguments": vars(args), "stdout": cap.stop()}, DEPENDS_ON,
+                args)
 
 
 if __name__ == "__main__":

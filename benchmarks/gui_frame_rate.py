@@ -41,6 +41,11 @@ import tempfile
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks._results import Capture, add_arguments, save_result  # noqa: E402
+
+DEPENDS_ON = ["sfm_envs/sim.py", "sfm_envs/teleop", "sfm_envs/recording"]
+
 OLD_OPTIONS = ""
 SETTINGS = ("old", "new", "new-1024")
 
@@ -147,27 +152,51 @@ def main() -> None:
     p.add_argument("--settings", nargs="*", default=["old", "new"], choices=SETTINGS)
     p.add_argument("--child", default=None, help=argparse.SUPPRESS)
     p.add_argument("--setting", default="new", choices=SETTINGS, help=argparse.SUPPRESS)
+    p.add_argument("--repeats", type=int, default=3,
+                   help="runs per environment and setting, interleaved (median and range)")
+    add_arguments(p)
     a = p.parse_args()
     if a.child is not None:
         print("RESULT " + json.dumps(child(a.child, a.setting, a.seconds, a.steps)), flush=True)
         return
     import sfm_envs
 
+    if a.smoke:
+        a.envs, a.seconds, a.steps, a.repeats = ["sfm_envs/Wander-v0"], 0.5, 10, 1
+        if shutil.which("Xvfb") is None:
+            print("gui_frame_rate --smoke: Xvfb not found on PATH, nothing run (SKIP)")
+            return
     env_ids = a.envs or list(sfm_envs.ENV_IDS)
     xvfb, display = _start_xvfb()
+    runs: dict[str, dict[str, list[dict[str, float]]]] = {}
+    cap = Capture.start()
     try:
         print(f"PyBullet GUI under Xvfb {display} (Mesa llvmpipe): free loop {a.seconds:g} s, "
               f"teleop loop {a.steps} steps; load average {os.getloadavg()[0]:.1f}")
         print(f"{'environment':<24} {'setting':<8} {'free steps/s':>12} "
               f"{'teleop steps/s':>14} {'steady':>7} {'control Hz':>10} {'render fps':>10}")
-        for env_id in env_ids:
-            for setting in a.settings:
-                r = measure(env_id, setting, a.seconds, a.steps, display)
-                print(f"{env_id:<24} {setting:<8} {r['free']:12.1f} {r['teleop']:14.1f} "
-                      f"{r['steady']:7.1f} {r['target']:10.0f} {r['fps']:10.1f}", flush=True)
+        for _ in range(a.repeats):
+            for env_id in env_ids:
+                for setting in a.settings:
+                    r = measure(env_id, setting, a.seconds, a.steps, display)
+                    runs.setdefault(env_id, {}).setdefault(setting, []).append(r)
+                    print(f"{env_id:<24} {setting:<8} {r['free']:12.1f} {r['teleop']:14.1f} "
+                          f"{r['steady']:7.1f} {r['target']:10.0f} {r['fps']:10.1f}", flush=True)
+        summary = {e: {s: {k: {"median": statistics.median(r[k] for r in rs),
+                               "min": min(r[k] for r in rs), "max": max(r[k] for r in rs)}
+                           for k in ("free", "teleop", "steady", "fps")}
+                       for s, rs in by.items()} for e, by in runs.items()}
+        print(f"\nmedian (min-max) over {a.repeats} runs: render fps, free steps/s")
+        for e, by in summary.items():
+            print(f"{e:<24} " + "; ".join(
+                f"{s} {v['fps']['median']:.1f} fps ({v['fps']['min']:.1f}-{v['fps']['max']:.1f}),"
+                f" {v['free']['median']:.1f} steps/s" for s, v in by.items()))
     finally:
+        text = cap.stop()
         xvfb.terminate()
         xvfb.wait(timeout=10)
+    save_result("gui_frame_rate", {"arguments": vars(a), "runs": runs, "summary": summary,
+                                   "stdout": text}, DEPENDS_ON, a)
 
 
 if __name__ == "__main__":

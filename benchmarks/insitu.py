@@ -47,10 +47,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks._results import Capture, add_arguments, save_result  # noqa: E402
 from calibration import ShapeFromMotionCalibrator  # noqa: E402
 from calibration.streaming import MomentStatistics  # noqa: E402
 from sfm_envs.envs.puma_wrist import PumaWristEnv  # noqa: E402
 from sfm_envs.operators.puma import CalibrateOperator  # noqa: E402
+
+DEPENDS_ON = ["calibration", "sfm_envs/envs/puma_wrist.py", "sfm_envs/operators",
+              "sfm_envs/sensors.py", "sfm_envs/sim.py", "sfm_envs/robots"]
 
 CHUNK_S = 5.0
 
@@ -270,7 +274,17 @@ def main(argv: list[str] | None = None) -> int:
                          "best median ratio)")
     ap.add_argument("--out", default="out/insitu")
     ap.add_argument("--verbose", action="store_true")
+    ap.add_argument("--throughput-repeats", type=int, default=3,
+                    help="throughput measured this many times (each a median of 5): the spread")
+    add_arguments(ap)
     args = ap.parse_args(argv)
+    if args.smoke:
+        args.hours, args.warmup, args.settle, args.free, args.task, args.sweep = (
+            0.04, 30.0, 30.0, 20.0, 5.0, 10.0)
+        args.throughput_repeats = 1
+        if args.out == ap.get_default("out"):
+            args.out = "out/insitu_smoke"
+    cap = Capture.start()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     print(f"simulating {args.hours:g} h ({int(args.hours * 180000)} steps) ...", flush=True)
@@ -333,19 +347,27 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  flat: {'MET' if sizes[-1] <= 1.05 * sizes[0] else 'NOT met'} "
           f"({min(sizes)}-{max(sizes)} B: the statistics are {nbytes} B whatever the samples; "
           "the rest is diagnostics, e.g. the text of a hold reason)")
-    tp = throughput(res["Z"])
+    tps = [throughput(res["Z"]) for _ in range(max(1, args.throughput_repeats))]
+    tp = tps[0]
     print(f"\npartial_fit throughput on {tp['rows']} x 8 chunks (median of 5; BLAS threads "
           f"{tp['blas_threads']}; shared machine, noisy)")
     print(f"  Z.T @ Z {tp['gram_ms']:.2f} ms, partial_fit {tp['partial_fit_ms']:.1f} ms "
           f"({tp['samples_per_s']:.3g} samples/s; statistics alone {tp['stats_update_ms']:.1f} ms)"
           f"; ratio {tp['ratio']:.1f}x (statistics {tp['stats_ratio']:.1f}x): "
           f"{'MET' if tp['ratio'] <= 10 else 'NOT met'} (target <= 10x)")
+    ratios = sorted(t["ratio"] for t in tps)
+    print(f"  ratio over {len(tps)} measurements: {ratios[0]:.1f}-{ratios[-1]:.1f}x (median "
+          f"{float(np.median(ratios)):.1f}x)")
     plot(res, args, out / "error_vs_time.png")
     summary = {"args": vars(args), "tradeoff": trade, "throughput": tp,
                "memory": res["memory"], "rows": rows, "wall_s": res["wall_s"],
                "one_off_first_10min": one_early, "one_off_last_10min": one_late}
     (out / "results.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
     print(f"\nsaved {out / 'error_vs_time.png'} and {out / 'results.json'}")
+    kept = {k: v for k, v in summary.items() if k != "rows"}  # rows: out/insitu/results.json
+    kept.update(statistics_bytes=int(nbytes), throughput_runs=tps, floor_n=floor_all,
+                tracked=tr, stdout=cap.stop())
+    save_result("insitu", kept, DEPENDS_ON, args)
     return 0
 
 

@@ -53,6 +53,11 @@ from primordial.synthetic import make_primitives, simulate  # noqa: E402
 sys.path.append(str(_HERE))
 from skill_baselines import fit_bc, fit_em, fit_ols  # noqa: E402
 
+sys.path.insert(0, str(_HERE.parent))
+from benchmarks._results import Capture, add_arguments, require, save_result  # noqa: E402
+
+DEPENDS_ON = ["primordial", "benchmarks/skill_baselines.py"]
+
 D_S, D_A, K_TRUE = 8, 6, 3
 
 
@@ -179,7 +184,12 @@ def main() -> None:
     ap.add_argument("--bc-epochs", type=int, default=50, help="0 skips behaviour cloning")
     ap.add_argument("--no-clean-sensors", action="store_true",
                     help="skip the action-noise-only scenario (at the first SNR)")
+    add_arguments(ap)
     args = ap.parse_args()
+    require("dynamax", "bench", "benchmarks/primordial.py (its EM baseline)")
+    if args.smoke:
+        args.seeds, args.snr, args.bc_epochs, args.no_clean_sensors = 1, [20.0], 1, True
+    cap = Capture.start()
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -209,6 +219,7 @@ def main() -> None:
         missed = [t[0] for t in targets if not t[1]]
         print(f"{name}: {len(targets) - len(missed)}/{len(targets)} targets met"
               + (f" (NOT met: {', '.join(missed)})" if missed else ""))
+    save_result("primordial", {"arguments": vars(args), "stdout": cap.stop()}, DEPENDS_ON, args)
 
 
 if __name__ == "__main__":

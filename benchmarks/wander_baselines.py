@@ -17,7 +17,9 @@ Usage: ``python benchmarks/wander_baselines.py [--arenas 20] [--minutes 5] [--qu
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -25,6 +27,11 @@ import numpy as np
 import sfm_envs  # noqa: F401
 from sfm_envs.envs.wander.metrics import EpisodeMetrics, EpisodeRecorder, summarize
 from sfm_envs.operators import make_naive_controller, make_operator
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks._results import Capture, add_arguments, save_result  # noqa: E402
+
+DEPENDS_ON = ["sfm_envs/envs/wander", "sfm_envs/operators", "sfm_envs/sim.py"]
 
 ENV_ID = "sfm_envs/Wander-v0"
 
@@ -63,7 +70,11 @@ def main() -> None:
     parser.add_argument("--arenas", type=int, default=20)
     parser.add_argument("--minutes", type=float, default=5.0)
     parser.add_argument("--quiet", action="store_true", help="summary only")
+    add_arguments(parser)
     args = parser.parse_args()
+    if args.smoke:
+        args.arenas, args.minutes = 1, 0.1
+    cap = Capture.start()
     dt = gym.make(ENV_ID).unwrapped.dt
     steps = int(round(args.minutes * 60 / dt))
     print(f"# {ENV_ID}: {args.arenas} arenas x {args.minutes:g} simulated min "
@@ -129,6 +140,8 @@ def main() -> None:
     print(f"# wall clock: teacher {wall['teacher']:.0f} s, naive {wall['naive']:.0f} s "
           f"({total_steps / wall['teacher']:.0f} and {total_steps / wall['naive']:.0f} "
           "steps/s including the controller)")
+    save_result("wander_baselines", {"arguments": vars(args), "summary": sums,
+                                     "stdout": cap.stop()}, DEPENDS_ON, args)
 
 
 if __name__ == "__main__":
