@@ -73,10 +73,15 @@ def test_ridge_shrinks_and_stays_accurate(loads) -> None:
         ls = LeastSquaresCalibrator(ridge=ridge).fit(Z, F)
         assert ls.calibration_.metadata["ridge"] == ridge
         C = ls.calibration_.matrix_
-        # The ridge solution of the normal equations, (ZcᵀZc + λI) Cᵀ = ZcᵀFc.
-        Ct = np.linalg.solve(Zc.T @ Zc + ridge * np.eye(8), Zc.T @ Fc) if ridge else None
-        if Ct is not None:
-            np.testing.assert_allclose(C, Ct.T, rtol=1e-8, atol=1e-12 * np.abs(C).max())
+        if ridge:
+            # The ridge solution of the normal equations, (ZcᵀZc + λI) Cᵀ = ZcᵀFc. Solving them
+            # loses κ_N ε normwise, κ_N = (s₀² + λ) / (s₇² + λ) (up to 2.7e5 here; measured
+            # 0.3-3.7 κ_N ε on four OpenBLAS kernels); element-wise the small entries of C
+            # carry that error relative to ‖C‖, not to themselves.
+            Ct = np.linalg.solve(Zc.T @ Zc + ridge * np.eye(8), Zc.T @ Fc)
+            kappa_n = (s[0] ** 2 + ridge) / (s[-1] ** 2 + ridge)
+            err = np.linalg.norm(C - Ct.T) / np.linalg.norm(C)
+            assert err <= 100 * kappa_n * np.finfo(float).eps, (ridge, err, kappa_n)
         norms.append(np.linalg.norm(C))
         rmses.append(np.sqrt(np.mean((ls.predict(Z) - F) ** 2)))
     assert all(a > b for a, b in zip(norms, norms[1:], strict=False)), norms

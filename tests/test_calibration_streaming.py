@@ -78,10 +78,15 @@ def test_partial_fit_equals_batch_linear_fit(data, bias):
     Cb, Cs = batch.calibration_.matrix_, stream.calibration_.matrix_
     assert np.allclose(metric(Cs), metric(Cb), rtol=1e-9, atol=1e-12 * np.abs(metric(Cb)).max())
     assert np.allclose(stream.calibration_.bias_, batch.calibration_.bias_, rtol=0, atol=1e-8)
-    for key in ("gap", "noise_std_counts", "constraint_condition", "relative_noise"):
-        assert stream.diagnostics_[key] == pytest.approx(batch.diagnostics_[key], rel=1e-9)
-    assert np.allclose(stream.diagnostics_["singular_values"],
-                       batch.diagnostics_["singular_values"], rtol=1e-9)
+    # The stream takes singular values from the eigenvalues of the moment matrix (s²): s_k loses
+    # ε (s₀ / s_k)² relatively, 1.6e-10 for the noise-level ones here (measured up to 4.4 times
+    # that on three OpenBLAS kernels); the batch SVD loses only ε s₀ / s_k.
+    sv = np.asarray(batch.diagnostics_["singular_values"])
+    tol = 100 * np.finfo(float).eps * (sv[0] / sv) ** 2
+    assert np.all(np.abs(np.asarray(stream.diagnostics_["singular_values"]) - sv) <= tol * sv)
+    for key, k in (("gap", 3), ("noise_std_counts", -1), ("relative_noise", -1),
+                   ("constraint_condition", 2)):  # each as conditioned as the s_k it rests on
+        assert stream.diagnostics_[key] == pytest.approx(batch.diagnostics_[key], rel=tol[k])
     # moment-based coverage agrees with the sample version where |u| = 1 (to the noise)
     assert stream.diagnostics_["direction_coverage"] == pytest.approx(
         batch.diagnostics_["direction_coverage"], abs=1e-3)
@@ -106,13 +111,10 @@ def test_frame_is_kept_after_known_loads(data):
         stream.partial_fit(c)
         assert stream.calibration_.frame == "sensor"
         assert stream.diagnostics_["frame_change_deg"] < 1.0
-    truth = sensor.true_calibration_matrix
-    Sa = sensor.true_shape[:3] + np.array([[0, -ARM[2], ARM[1]], [ARM[2], 0, -ARM[0]],
-                                           [-ARM[1], ARM[0], 0]]).T @ sensor.true_shape[3:]
+    # the loads the fixture applied (its generator draws the directions first)
+    F_true = G * directions(np.random.default_rng(0), 12_000)[:500]
     F_hat = stream.predict(Z[:500])
-    F_true = (Z[:500] - sensor.true_bias) @ np.linalg.pinv(Sa.T).T
     assert np.sqrt(np.mean((F_hat - F_true) ** 2)) < 0.01 * G
-    assert truth.shape == (6, sensor.n_gauges)
 
 
 def test_merge_equals_concatenation(data):

@@ -10,7 +10,7 @@ import pytest
 
 from primordial import PrimitiveLibrary
 from sfm_cli.skills import main
-from sfm_envs.recording import record
+from sfm_envs.recording import record, skill_sequences
 from sfm_toolkit.skills import mating_device
 
 PUMA = "sfm_envs/PumaWrist-v0"
@@ -43,6 +43,13 @@ def libraries(data, tmp_path_factory):
     assert main(["extract", MATING, "-o", str(mating), "--use-labels",
                  "--data-path", str(data)]) == 0
     return {"guarded": guarded, "mating": mating}
+
+
+def majority_share(dataset_id: str, data_path) -> float:
+    """Percentage of the recorded steps that carry the most frequent operator label."""
+    labels = np.concatenate([sq.labels for sq in skill_sequences(
+        dataset_id, sensor_keys=None, data_path=data_path)])
+    return 100.0 * np.unique(labels, return_counts=True)[1].max() / labels.size
 
 
 def run(capsys, *argv):
@@ -79,7 +86,10 @@ def test_recognize_compares_with_the_recorded_labels(data, libraries, capsys):
     assert code == 0, err
     assert "3 episodes" in out and "agreement with the recorded labels" in out
     agreement = float(out.split("agreement with the recorded labels: ")[1].split(" %")[0])
-    assert agreement > 50.0
+    # 'accommodate' alone is 69 % of the steps: a recogniser must beat the majority label by
+    # half the way to 100 % (measured 100 %)
+    majority = majority_share(MATING_TEST, data)
+    assert agreement > (majority + 100.0) / 2, (agreement, majority)
     assert "recorded 'accommodate'" in out and "recorded 'guarded_move'" in out
 
 
@@ -267,7 +277,8 @@ def test_wander_hinges_traces_and_ls_from_the_command_line(wander_data, tmp_path
     code, out, err = run(capsys, "recognize", WANDER_DEMO, path, "--data-path", wander_data)
     assert code == 0, err
     agreement = float(out.split("agreement with the recorded labels: ")[1].split(" %")[0])
-    assert agreement > 80.0
+    majority = majority_share(WANDER_DEMO, wander_data)  # cruise: 84 % (measured 95.8 %)
+    assert agreement > (majority + 100.0) / 2, (agreement, majority)
     code, out, err = run(capsys, "replay", WANDER, path, "--episodes", 1, "--seed", 7,
                          "--env-kwargs", '{"max_episode_steps": 200}')
     assert code == 0, err

@@ -14,6 +14,7 @@ import pytest
 import sfm_envs  # noqa: F401
 from primordial import PrimitiveLibrary
 from sfm_envs.envs.wander.metrics import ESCAPE_DISTANCE
+from sfm_envs.operators import make_operator
 from sfm_envs.recording import record
 from sfm_toolkit.skills import extract
 from sfm_toolkit.wander_skills import (
@@ -73,13 +74,18 @@ def test_extracted_skill_moves_on_observations_alone(demo: tuple[str, object], t
             return np.zeros(2, dtype=np.float32), None
 
     still, _ = run_arena(lambda env: Still(), 7, 600)
+    teacher, _ = run_arena(lambda env: make_operator(env, "wander", seed=7), 7, 600,
+                           deterministic=False)
     xy = extra["xy"]
     travelled = float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1)))
     assert travelled > 3.0  # 30 s at the teacher's 0.3 m/s would be 9 m
     # leaves the start by more than the metrics' escape distance (0.5 m)
     assert np.max(np.linalg.norm(xy - xy[0], axis=1)) > ESCAPE_DISTANCE
     assert skill.coverage > 3 * still.coverage
-    assert skill.stuck_fraction < 0.9
+    # the benchmark's coverage target in the same arena (measured 1.3 x the teacher's), and no
+    # more than 6 of the 30 s stuck (measured 0; the teacher's own run here is 0.3 by the 3-s rule)
+    assert skill.coverage >= 0.8 * teacher.coverage, (skill.coverage, teacher.coverage)
+    assert skill.stuck_fraction < 0.2
 
 
 def test_baseline_features_are_the_librarys_own(demo: tuple[str, object]) -> None:

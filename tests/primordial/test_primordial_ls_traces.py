@@ -282,18 +282,40 @@ def test_frame_change_refuses_a_primitive_on_hinge_features(demo):
 
 
 def test_segment_model_of_an_indefinite_residual_gram_is_projected_back():
-    """A local-fit Gram captured from the unsupervised Wander extraction on hinge and trace
-    features (5-min demonstration, seed 500): the TLS gains are so large that ``W G Wᵀ / n``
-    comes out indefinite by cancellation; the model projects it back to a PSD covariance."""
-    from pathlib import Path
+    """Moment sums with huge TLS gains can leave ``W G Wᵀ / n`` indefinite by cancellation (the
+    unsupervised Wander extraction on hinge features crashed so); the model projects it back.
 
+    Whether round-off makes a given Gram indefinite depends on the BLAS kernel, so the case is
+    built indefinite by construction: a scatter with eigenvalues (4, 1, 0.3, -μ), μ = 1e-2,
+    whose last two eigenvectors are the residual directions of the rank-2 TLS. Then ``W S Wᵀ``
+    has one eigenvalue of order -μ, 1e4 times the covariance floor and far above round-off."""
     from primordial.primitive import COV_FLOOR
     from primordial.segmentation import Model
 
+    rng = np.random.default_rng(7)
+    n, mean = 200.0, np.array([0.5, -1.0, 2.0, 0.3])
+    Q = np.linalg.qr(rng.normal(size=(4, 4)))[0]
+    scatter = (Q * np.array([4.0, 1.0, 0.3, -1e-2])) @ Q.T
+    gram = np.block([[scatter + n * np.outer(mean, mean), n * mean[:, None]],
+                     [n * mean[None, :], np.array([[n]])]])
+    m = Model(gram, d_f=2, rank=2)
+    raw = m.W @ gram @ m.W.T / n + COV_FLOOR * np.eye(2)
+    w_raw = np.linalg.eigvalsh(raw)
+    assert w_raw[0] < -1e3 * COV_FLOOR  # the case the projection is for, on any rounding
+    w = np.linalg.eigvalsh(m.cov)
+    assert np.all(w > 0) and np.isfinite(m.logdet)
+    # The projection floors the negative eigenvalue and keeps the positive one (to κ ε).
+    assert w[1] == pytest.approx(w_raw[1], rel=1e-10)
+
+
+def test_segment_model_of_the_captured_wander_gram_stays_defined():
+    """The Gram captured from that crash (5-min demonstration, seed 500): on kernels whose
+    rounding leaves it indefinite it takes the projection, elsewhere the plain Cholesky; either
+    way the model is a proper Gaussian (the crash was a LinAlgError here)."""
+    from pathlib import Path
+
+    from primordial.segmentation import Model
+
     data = np.load(Path(__file__).parent / "data" / "indefinite_gram.npz")
-    gram, d_f = data["gram"], int(data["d_f"])
-    m = Model(gram, d_f)
-    raw = m.W @ gram @ m.W.T / gram[-1, -1] + COV_FLOOR * np.eye(m.W.shape[0])
-    with pytest.raises(np.linalg.LinAlgError):  # the case the projection is for
-        np.linalg.cholesky(raw)
+    m = Model(data["gram"], int(data["d_f"]))
     assert np.all(np.linalg.eigvalsh(m.cov) > 0) and np.isfinite(m.logdet)

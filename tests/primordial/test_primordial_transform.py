@@ -21,6 +21,35 @@ def _damping(rng, d_other=2):
     return K_w, K_o, b
 
 
+def _wrench_in_g(w: np.ndarray, R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """``[f; τ] (n, 6)`` about F's origin -> about ``p``, in G: ``f_G = R f``,
+    ``τ_G = R (τ - p × f)``."""
+    f, tau = w[:, :3], w[:, 3:]
+    return np.c_[f @ R.T, (tau - np.cross(p, f)) @ R.T]
+
+
+def _twist_in_g(t: np.ndarray, R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """``[v; ω] (n, 6)`` of F's origin -> of the point ``p``, in G: ``v_G = R (v + ω × p)``,
+    ``ω_G = R ω``."""
+    v, w = t[:, :3], t[:, 3:]
+    return np.c_[(v + np.cross(w, p)) @ R.T, w @ R.T]
+
+
+def test_wrench_and_twist_transforms_are_the_rigid_body_maps():
+    R = Rotation.from_euler("xyz", [0.3, -0.7, 1.1]).as_matrix()
+    arm = np.array([0.05, -0.02, 0.1])
+    # entries are at most 1 and a few roundings apart: 1e-14 is ~50 ε
+    np.testing.assert_allclose(wrench_transform(R, arm), _wrench_in_g(np.eye(6), R, arm).T,
+                               atol=1e-14)
+    np.testing.assert_allclose(twist_transform(R, arm), _twist_in_g(np.eye(6), R, arm).T,
+                               atol=1e-14)
+    # power is frame-free: fᵀv + τᵀω is the same in F and in G
+    rng = np.random.default_rng(3)
+    w, t = rng.normal(size=(20, 6)), rng.normal(size=(20, 6))
+    wg, tg = _wrench_in_g(w, R, arm), _twist_in_g(t, R, arm)
+    np.testing.assert_allclose((wg * tg).sum(1), (w * t).sum(1), atol=1e-12)
+
+
 def test_frame_change_matches_the_rotated_controller():
     rng = np.random.default_rng(0)
     K_w, K_o, b = _damping(rng)
@@ -29,12 +58,13 @@ def test_frame_change_matches_the_rotated_controller():
     R = Rotation.from_euler("xyz", [0.3, -0.7, 1.1]).as_matrix()
     arm = np.array([0.05, -0.02, 0.1])
     g = change_frame(prim, R, obs=slice(2, 8), act=slice(0, 6), moment_arm=arm)
-    # the same physical situation seen from G: wrench and twist transformed, other channels not
-    W, V = wrench_transform(R, arm), twist_transform(R, arm)
+    # the same physical situation seen from G (the physics written out, not the module's
+    # matrices): wrench and twist transformed, other channels not
     s_F = rng.normal(size=(50, 8))
-    s_G = np.c_[s_F[:, :2], s_F[:, 2:] @ W.T]
+    s_G = np.c_[s_F[:, :2], _wrench_in_g(s_F[:, 2:], R, arm)]
     a_F = prim.predict(s_F)[0]
-    assert np.allclose(g.predict(s_G)[0], a_F @ V.T, atol=1e-12)
+    assert np.allclose(g.predict(s_G)[0], _twist_in_g(a_F, R, arm), atol=1e-12)
+    V = _twist_in_g(np.eye(6), R, arm).T  # the linear map, column by column
     assert np.allclose(g.residual_cov_, V @ prim.residual_cov_ @ V.T)
     # without an arm it is blkdiag(R, R) K blkdiag(R, R)^T
     g0 = change_frame(prim, R, obs=slice(2, 8), act=slice(0, 6))
