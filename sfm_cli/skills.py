@@ -2,8 +2,9 @@
 
 ::
 
-    sfm-skills extract DATASET_ID [DATASET_ID ...] -o skills.json [--obs-keys gauges]
-               [--lags auto|D|D1,D2,...] [--use-labels] [--overwrite] [--data-path DIR]
+    sfm-skills extract DATASET_ID [DATASET_ID ...] -o skills.json [--obs-keys K1,K2]
+               [--lags auto|D|D1,D2,...] [--use-labels|--no-use-labels] [--no-defaults]
+               [--overwrite] [--data-path DIR]
                [--fit tls|ls] [--ridge LAMBDA] [--rank R|full] [--gate-keys K1,trace:K2,...]
                [--hinges KEY:K1,K2,...[;KEY:...]] [--traces KEY:T1,T2,...[;KEY:...]]
                [--action-envelope Q]
@@ -11,8 +12,11 @@
     sfm-skills replay ENV_ID skills.json [--episodes N] [--seed S] [--render human|rgb_array]
                [--video out.gif] [--env-kwargs JSON]
 
-``extract`` fits primitives ``a = K s + b`` on the datasets' observations ``--obs-keys`` (raw
-gauges by default) and actions: unsupervised (``primordial.SkillExtractor``: the number of
+``extract`` fits primitives ``a = K s + b`` on the datasets' observations ``--obs-keys`` and
+actions. Every option not given takes the default of the environment the datasets were recorded
+in (``sfm_toolkit.skills.skill_defaults``: PumaWrist-v0 per task, Wander-v0, FingerPress-v0),
+printed first ("defaults for ENV ..."); ``--no-defaults`` uses none (TLS on ``--obs-keys``, delay
+estimated, unsupervised). The fit is unsupervised (``primordial.SkillExtractor``: the number of
 primitives and their switches from the data) or, with ``--use-labels``, one primitive per
 recorded operator label (``SkillExtractor.fit(..., labels=...)``; steps without a label are left
 out), named after it. ``--lags auto`` estimates the operator's reaction delay. ``--hinges
@@ -109,18 +113,25 @@ def build_parser() -> argparse.ArgumentParser:
     ex = sub.add_parser("extract", help="primitives from recorded datasets -> JSON library")
     ex.add_argument("datasets", nargs="+", metavar="DATASET_ID")
     ex.add_argument("-o", "--output", type=Path, required=True, help="library JSON to write")
-    ex.add_argument("--obs-keys", default="gauges",
-                    help="comma list of observation keys (default: gauges, the raw counts)")
-    ex.add_argument("--lags", type=_lags, default="auto",
-                    help="'auto' (estimate the reaction delay), a delay D, or a list D1,D2")
-    ex.add_argument("--use-labels", action="store_true",
+    ex.add_argument("--obs-keys", default=None,
+                    help="comma list of observation keys (default: the environment's, e.g. "
+                         "gauges on the PUMA)")
+    ex.add_argument("--lags", type=_lags, default=None,
+                    help="'auto' (estimate the reaction delay), a delay D, or a list D1,D2 "
+                         "(default: the environment's)")
+    ex.add_argument("--use-labels", action=argparse.BooleanOptionalAction, default=None,
                     help="one primitive per recorded operator label (supervised; steps "
-                         "without a label are left out)")
+                         "without a label are left out), or --no-use-labels: unsupervised "
+                         "(default: the environment's)")
+    ex.add_argument("--no-defaults", action="store_true",
+                    help="no environment defaults: TLS on --obs-keys (required), delay "
+                         "estimated, unsupervised, unless given")
     ex.add_argument("--overwrite", action="store_true", help="replace an existing output")
     ex.add_argument("--data-path", type=Path, default=None, help="datasets root")
-    ex.add_argument("--fit", choices=("tls", "ls"), default="tls",
-                    help="each primitive's fit: tls (total least squares, default) or ls "
-                         "(ridge least squares: exact features such as simulated ranges)")
+    ex.add_argument("--fit", choices=("tls", "ls"), default=None,
+                    help="each primitive's fit: tls (total least squares) or ls (ridge least "
+                         "squares: exact features such as simulated ranges; default: the "
+                         "environment's, else tls)")
     ex.add_argument("--ridge", type=float, default=None,
                     help="ridge penalty of --fit ls per step, on gains in units of each "
                          "feature's range (default 1e-3; 0 = plain least squares)")
@@ -158,26 +169,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _extract(args: argparse.Namespace) -> None:
-    from sfm_toolkit.skills import extract
-
-    out: Path = args.output
-    if out.exists() and not args.overwrite:
-        raise CLIError(f"{out} exists; pass --overwrite to replace it or choose another -o.")
-    if out.suffix != ".json":
-        raise CLIError(f"-o {out}: the library is JSON; name it e.g. skills.json.")
-    keys = [k for k in args.obs_keys.split(",") if k]
-    if not keys:
-        raise CLIError("--obs-keys is empty; give observation keys, e.g. --obs-keys gauges.")
-    options: dict[str, Any] = {"fit": args.fit}
+def _extract_options(args: argparse.Namespace, fit: str) -> dict[str, Any]:
+    """The ``SkillExtractor`` options given on the command line (``fit``: the effective fit)."""
+    options: dict[str, Any] = {} if args.fit is None else {"fit": args.fit}
     if args.ridge is not None:
-        if args.fit != "ls":
+        if fit != "ls":
             raise CLIError(f"--ridge {args.ridge:g} applies to --fit ls only; add --fit ls or "
                            "drop --ridge.")
         options["ridge"] = args.ridge
     if args.rank is not None:
-        if args.fit != "tls":
-            raise CLIError("--rank is the TLS rank; it does not apply to --fit ls: drop it.")
+        if fit != "tls":
+            raise CLIError("--rank is the TLS rank; it does not apply to --fit ls: drop it "
+                           "(or add --fit tls).")
         options["rank"] = args.rank
     if args.gate_keys is not None:
         gate = [k for k in args.gate_keys.split(",") if k]
@@ -195,8 +198,34 @@ def _extract(args: argparse.Namespace) -> None:
             merged.update(part)
         if merged:
             options[name] = merged
+    return options
+
+
+def _extract(args: argparse.Namespace) -> None:
+    from sfm_toolkit.skills import extract, skill_defaults
+
+    out: Path = args.output
+    if out.exists() and not args.overwrite:
+        raise CLIError(f"{out} exists; pass --overwrite to replace it or choose another -o.")
+    if out.suffix != ".json":
+        raise CLIError(f"-o {out}: the library is JSON; name it e.g. skills.json.")
+    keys = None
+    if args.obs_keys is not None:
+        keys = [k for k in args.obs_keys.split(",") if k]
+        if not keys:
+            raise CLIError("--obs-keys is empty; give observation keys, e.g. --obs-keys "
+                           "gauges.")
+    defaults = False if args.no_defaults else skill_defaults(args.datasets, args.data_path)
+    if defaults is None and keys is None:
+        raise CLIError(f"no skill defaults for the environment of {args.datasets} (see "
+                       "docs/skills.md, 'Defaults per environment'); give --obs-keys and the "
+                       "other options.")
+    if args.no_defaults and keys is None:
+        raise CLIError("--no-defaults needs --obs-keys (e.g. --obs-keys gauges).")
+    fit = args.fit or (defaults.extractor.get("fit") if defaults else None) or "tls"
     result = extract(args.datasets, obs_keys=keys, lags=args.lags, use_labels=args.use_labels,
-                     data_path=args.data_path, **options)
+                     data_path=args.data_path, defaults=defaults or False,
+                     **_extract_options(args, fit))
     print(result.summary())
     try:
         result.library.save(out)
@@ -212,7 +241,7 @@ def _recognize(args: argparse.Namespace) -> None:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from sfm_toolkit.skills import replay
+    from sfm_toolkit.skills import replay_report
 
     if args.episodes < 1:
         raise CLIError(f"--episodes {args.episodes}: replay at least 1 episode.")
@@ -225,25 +254,8 @@ def _replay(args: argparse.Namespace) -> int:
                            "'{\"surface\": \"wall\"}'.") from exc
         if not isinstance(kwargs, dict):
             raise CLIError("--env-kwargs must be a JSON object of env settings.")
-    import sfm_envs  # noqa: F401 - registers the environments
-
-    if args.env_id == "sfm_envs/Wander-v0":  # no success criterion: the wander metrics
-        from sfm_toolkit.wander_skills import replay_report
-
-        print(replay_report(args.library, episodes=args.episodes, seed=args.seed,
-                            env_kwargs=kwargs, render_mode=args.render))
-        return 0
-    summary, used = replay(args.env_id, args.library, episodes=args.episodes, seed=args.seed,
-                           env_kwargs=kwargs, render_mode=args.render, video=args.video)
-    print(summary.describe())
-    if args.video is not None:
-        print(f"wrote {args.video}")
-    print("steps acted by each primitive: "
-          + ", ".join(f"{k} {100 * v:.0f} %" for k, v in used.items()))
-    for e in summary.episodes:
-        tilt = "" if e.final_tilt_deg is None else f", tilt {e.final_tilt_deg:.2f} deg"
-        print(f"  seed {e.seed}: {'success' if e.success else 'FAILED'} after {e.steps} steps, "
-              f"peak {e.peak_force:.1f} N, final {e.final_force:.1f} N{tilt}")
+    print(replay_report(args.env_id, args.library, episodes=args.episodes, seed=args.seed,
+                        env_kwargs=kwargs, render_mode=args.render, video=args.video))
     return 0
 
 

@@ -1,5 +1,13 @@
-"""PUMA skills' ground truth and scoring: the damping operators' true raw-count controller, a
-mating operator with labels, episodes of the contact tasks scored, and the re-tare transform.
+"""PUMA skills (``sfm_envs/PumaWrist-v0``): extraction defaults per task, the damping operators'
+true raw-count controller, a mating operator with labels, episodes of the contact tasks scored,
+and the re-tare transform. Found by :mod:`sfm_toolkit.skills` from a dataset's environment id.
+
+Defaults (:func:`skill_defaults`, per recorded ``task``)
+-------------------------------------------------------
+``guarded_move`` and ``accommodate`` (also the mating, recorded as ``accommodate``): the raw
+gauge counts, the reaction delay estimated from the data (``lags="auto"``), the unsupervised
+TLS fit (``sfm-skills extract DATASET`` as before; the damping operators are exactly linear in
+the counts, below). ``calibrate`` records calibration poses, not a skill: no defaults.
 
 The true controller (``sfm_envs/PumaWrist-v0``, ``control="twist"``)
 -------------------------------------------------------------------
@@ -40,8 +48,28 @@ from sfm_envs.envs.puma_wrist import FORCE_LIMIT, FORCE_TARGET
 from sfm_envs.operators import ACCOMMODATE_KD, GUARDED_MOVE_KD, DampingOperator
 from sfm_envs.robots.puma import TCP_OFFSET
 
-__all__ = ["TrueController", "true_controller", "MatingOperator", "mating_device",
-           "EpisodeOutcome", "ReplaySummary", "run_policy", "TaredPolicy"]
+__all__ = ["ENV_ID", "TASK_DEFAULTS", "skill_defaults", "replay_report", "TrueController",
+           "true_controller", "MatingOperator", "mating_device", "EpisodeOutcome",
+           "ReplaySummary", "run_policy", "TaredPolicy"]
+
+ENV_ID = "sfm_envs/PumaWrist-v0"
+#: Extraction defaults per recorded task (``SkillDefaults`` fields; module docstring).
+TASK_DEFAULTS: dict[str, dict[str, Any]] = {
+    task: {"obs_keys": ("gauges",), "lags": "auto", "use_labels": False, "extractor": {},
+           "why": "raw counts, reaction delay from the data; the damping operator is linear in "
+                  "them"}
+    for task in ("guarded_move", "accommodate")}
+
+
+def skill_defaults(env_kwargs: dict[str, Any]) -> Any:
+    """The ``sfm_toolkit.skills.SkillDefaults`` for a dataset recorded with ``env_kwargs``
+    (its ``task``, default ``calibrate``: no defaults, ``None``)."""
+    from sfm_toolkit.skills import SkillDefaults
+
+    task = str(env_kwargs.get("task", "calibrate"))
+    if task not in TASK_DEFAULTS:
+        return None
+    return SkillDefaults(env_id=ENV_ID, source=__name__, task=task, **TASK_DEFAULTS[task])
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -286,3 +314,24 @@ class TaredPolicy:
         for k, idx in self._slices.items():
             shifted[k] = (s[idx] + self._offset[idx]).reshape(np.shape(obs[k]))
         return self.policy.predict(shifted, state, episode_start, deterministic)
+
+
+def replay_report(library: Any, episodes: int = 10, seed: int = 1000,
+                  env_kwargs: dict[str, Any] | None = None, render_mode: str | None = None,
+                  video: Any = None) -> str:
+    """``sfm-skills replay sfm_envs/PumaWrist-v0 skills.json``: successes, force limit, peak
+    force, the share of steps each primitive acted and one line per episode."""
+    from sfm_toolkit.skills import replay
+
+    summary, used = replay(ENV_ID, library, episodes=episodes, seed=seed, env_kwargs=env_kwargs,
+                           render_mode=render_mode, video=video)
+    lines = [summary.describe()]
+    if video is not None:
+        lines.append(f"wrote {video}")
+    lines.append("steps acted by each primitive: "
+                 + ", ".join(f"{k} {100 * v:.0f} %" for k, v in used.items()))
+    for e in summary.episodes:
+        tilt = "" if e.final_tilt_deg is None else f", tilt {e.final_tilt_deg:.2f} deg"
+        lines.append(f"  seed {e.seed}: {'success' if e.success else 'FAILED'} after {e.steps} "
+                     f"steps, peak {e.peak_force:.1f} N, final {e.final_force:.1f} N{tilt}")
+    return "\n".join(lines)

@@ -1,57 +1,179 @@
-"""Skills from recorded datasets: ``sfm_envs`` recordings meet ``primordial`` (PUMA primitives).
+"""Skills from recorded datasets: ``sfm_envs`` recordings meet ``primordial``, for any environment.
 
-``primordial`` is pure numpy and never reads datasets or environments; this module joins them:
+``primordial`` is pure numpy and never reads datasets or environments; this module joins them and
+knows no environment:
 
 * :func:`load_demonstrations` reads recorded episodes (``sfm_envs.recording.skill_sequences``)
-  with their operator labels; :func:`extract` fits a ``SkillExtractor`` on them;
-  :func:`recognize` segments a recorded dataset with a library and scores it against the
-  recorded labels; :func:`replay` runs a library's gate policy (``PrimitiveLibrary.policy``) in
-  an environment and counts successes.
-* :func:`true_controller` derives the raw-count controller a PUMA damping operator really runs,
-  from the environment's ground truth (the check of an extracted ``K_``).
-* :class:`MatingOperator`: flat-plate mating by a person, a guarded move that switches to
-  rotational accommodation once contact is felt; its label (``guarded_move`` then
-  ``accommodate``) is what recognition must recover.
-* Transformations: :class:`TaredPolicy` (another set-up, e.g. the wall: re-tare on its first
-  reading) and :func:`carry_to_sensor` (another sensor, through two calibrations).
+  with their operator labels; :func:`extract` fits a ``SkillExtractor`` on them with the
+  defaults of the environment the datasets were recorded in (:func:`skill_defaults`), each
+  option given overriding its default; :func:`recognize` segments a recorded dataset with a
+  library and scores it against the recorded labels; :func:`replay` / :func:`replay_report` run
+  a library's gate policy (``PrimitiveLibrary.policy``) and score it the environment's way.
+* Transformations: :func:`carry_to_sensor` (another sensor, through two calibrations).
 
-The PUMA ground truth (the true controller of the damping operators, the mating operator) and the
-scoring of contact-task episodes are in :mod:`sfm_toolkit.puma_skills` (re-exported here).
+**Per-environment skills modules.** What is particular to one environment (the extraction
+defaults, the ground truth, the scoring of replayed episodes) lives in one module per
+environment, ``sfm_toolkit/<name>_skills.py``, found by that naming convention and its
+``ENV_ID`` when a dataset's recorded environment id (Minari's ``env_spec``) asks for it, never
+at import time. Such a module defines
+
+* ``ENV_ID: str`` (e.g. ``"sfm_envs/Wander-v0"``);
+* ``skill_defaults(env_kwargs: dict) -> SkillDefaults | None``: the defaults for a dataset
+  recorded with these environment settings (e.g. the PUMA's ``task``), ``None`` when it has
+  none (then :func:`extract` needs the options);
+* ``replay_report(library, episodes, seed, env_kwargs, render_mode, video) -> str``: the
+  library replayed and scored (``sfm-skills replay``);
+* optionally ``run_policy(env, policy, seeds, ...)`` (contact tasks) for :func:`replay`.
+
+Adding an environment's skills is one new ``*_skills.py`` file. The PUMA's ground truth and
+operators (``true_controller``, ``MatingOperator``, ``run_policy``, ``TaredPolicy``, ...) are in
+:mod:`sfm_toolkit.puma_skills`; the names are still importable from here (loaded on first use).
 """
 
 from __future__ import annotations
 
+import importlib
 import os
-from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Any
+import pkgutil
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 
-from sfm_toolkit.puma_skills import (
-    EpisodeOutcome,
-    MatingOperator,
-    ReplaySummary,
-    TaredPolicy,
-    TrueController,
-    mating_device,
-    run_policy,
-    true_controller,
-)
+if TYPE_CHECKING:  # at run time these load on first use (__getattr__)
+    from sfm_toolkit.puma_skills import (
+        EpisodeOutcome,
+        MatingOperator,
+        ReplaySummary,
+        TaredPolicy,
+        TrueController,
+        mating_device,
+        run_policy,
+        true_controller,
+    )
 
 __all__ = [
     "TrueController", "true_controller", "MatingOperator", "mating_device",
     "load_demonstrations", "estimate_delay", "library_from_labels", "extract", "recognize",
-    "replay", "run_policy", "ExtractionResult", "RecognitionResult", "ReplaySummary",
-    "EpisodeOutcome", "SkillsError", "TaredPolicy", "carry_to_sensor",
+    "replay", "replay_report", "run_policy", "ExtractionResult", "RecognitionResult",
+    "ReplaySummary", "EpisodeOutcome", "SkillsError", "TaredPolicy", "carry_to_sensor",
+    "SkillDefaults", "skill_defaults", "skills_module", "skills_modules",
 ]
+
+#: Names defined in :mod:`sfm_toolkit.puma_skills`, importable from here as before (PEP 562).
+_PUMA_NAMES = ("TrueController", "true_controller", "MatingOperator", "mating_device",
+               "EpisodeOutcome", "ReplaySummary", "run_policy", "TaredPolicy")
+#: Per-environment skills modules: ``sfm_toolkit/<name>_skills.py``.
+MODULE_SUFFIX = "_skills"
+
+
+def __getattr__(name: str) -> Any:
+    """The PUMA names of earlier versions (``from sfm_toolkit.skills import true_controller``),
+    loaded from :mod:`sfm_toolkit.puma_skills` on first use (thin aliases)."""
+    if name in _PUMA_NAMES:
+        return getattr(importlib.import_module("sfm_toolkit.puma_skills"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 PRIMITIVE_LABELS = "primitive_labels"  # library metadata: the recorded label of each primitive
 
 
 class SkillsError(ValueError):
     """Bad input to the skills pipeline (datasets, keys, library); the message says the fix."""
+
+
+# -- per-environment defaults ----------------------------------------------------------------
+@dataclass(frozen=True)
+class SkillDefaults:
+    """What :func:`extract` uses for an environment's datasets when an option is not given.
+
+    ``obs_keys`` the primitives' observation keys, ``lags`` ``"auto"``, a delay or a list,
+    ``use_labels`` one primitive per recorded label, ``extractor`` ``SkillExtractor`` keyword
+    arguments (``fit``, ``hinges``, ``traces``, ``gate_keys``, ``action_envelope``, ...);
+    ``env_id``, ``task`` and ``source`` (the module that declares them) say where they came
+    from, ``why`` in one line.
+    """
+
+    env_id: str
+    source: str
+    obs_keys: tuple[str, ...]
+    lags: int | tuple[int, ...] | str = "auto"
+    use_labels: bool = False
+    extractor: Mapping[str, Any] = field(default_factory=dict)
+    task: str | None = None
+    why: str = ""
+
+    def cli_args(self) -> tuple[str, ...]:
+        """The same settings as ``sfm-skills extract`` options."""
+        lags = self.lags if isinstance(self.lags, str | int) else ",".join(map(str, self.lags))
+        out = ["--obs-keys", ",".join(self.obs_keys), "--lags", str(lags)]
+        out += ["--use-labels"] if self.use_labels else []
+        for k, v in self.extractor.items():
+            flag = "--" + k.replace("_", "-")
+            if isinstance(v, Mapping):
+                v = ";".join(f"{key}:{','.join(f'{x:g}' for x in xs)}" for key, xs in v.items())
+            elif isinstance(v, list | tuple):
+                v = ",".join(map(str, v))
+            out += [flag, f"{v:g}" if isinstance(v, float) else str(v)]
+        return tuple(out)
+
+    def describe(self) -> str:
+        """``defaults for ENV (task T, from MODULE): --obs-keys ...``."""
+        task = f"task {self.task}, " if self.task else ""
+        return (f"defaults for {self.env_id} ({task}from {self.source}): "
+                + " ".join(self.cli_args()) + (f" ({self.why})" if self.why else ""))
+
+
+def skills_modules() -> dict[str, str]:
+    """``{env id: module name}`` of the per-environment skills modules
+    (``sfm_toolkit/*_skills.py`` with an ``ENV_ID``); imports them, so call it when needed."""
+    import sfm_toolkit
+
+    out = {}
+    for info in pkgutil.iter_modules(sfm_toolkit.__path__):
+        if info.name.endswith(MODULE_SUFFIX) and info.name != "skills":
+            mod = importlib.import_module(f"sfm_toolkit.{info.name}")
+            if isinstance(getattr(mod, "ENV_ID", None), str):
+                out[mod.ENV_ID] = mod.__name__
+    return out
+
+
+def skills_module(env_id: str | None) -> ModuleType | None:
+    """The skills module of ``env_id`` (``None`` if no module declares it)."""
+    name = skills_modules().get(env_id) if env_id else None
+    return None if name is None else importlib.import_module(name)
+
+
+def _recorded_env(dataset_id: str, data_path: str | os.PathLike | None
+                  ) -> tuple[str | None, dict[str, Any]]:
+    from sfm_envs.recording import load_dataset
+
+    spec = load_dataset(dataset_id, data_path=data_path).env_spec
+    if spec is None:
+        return None, {}
+    return spec.id, {k: v for k, v in dict(spec.kwargs).items() if k != "render_mode"}
+
+
+def skill_defaults(dataset_ids: str | Sequence[str],
+                   data_path: str | os.PathLike | None = None) -> SkillDefaults | None:
+    """The defaults of the environment the datasets were recorded in (each dataset's
+    ``env_spec``: id and settings, e.g. the task), from its skills module; ``None`` when no
+    module has defaults for it. Datasets whose defaults differ are refused."""
+    ids = [dataset_ids] if isinstance(dataset_ids, str) else list(dataset_ids)
+    found: dict[str, SkillDefaults | None] = {}
+    for ds in ids:
+        env_id, kwargs = _recorded_env(ds, data_path)
+        mod = skills_module(env_id)
+        found[ds] = None if mod is None else mod.skill_defaults(kwargs)
+    if len({repr(v) for v in found.values()}) > 1:
+        raise SkillsError("the datasets have different defaults ("
+                          + "; ".join(f"{ds}: {'none' if d is None else d.describe()}"
+                                      for ds, d in found.items())
+                          + "): extract each environment or task separately, or give the "
+                            "options.")
+    return next(iter(found.values()), None)
 
 
 # -- recorded datasets -> primordial ---------------------------------------------------------
@@ -174,7 +296,9 @@ def _majority_labels(pred: Sequence[np.ndarray], seqs: Sequence[Any], k: int) ->
 class ExtractionResult:
     """What :func:`extract` returns: the ``library`` (labels of its primitives in
     ``library.metadata["primitive_labels"]``), the fitted ``extractor`` (``None`` with
-    ``use_labels``), the ``delay`` used and the held-out RMS per delay tried."""
+    ``use_labels``), the ``delay`` used and the held-out RMS per delay tried, the environment
+    ``defaults`` it started from (``None``: none) and the settings given over them
+    (``overridden``)."""
 
     library: Any
     extractor: Any
@@ -182,6 +306,8 @@ class ExtractionResult:
     delay: int
     delay_table: dict[int, float]
     use_labels: bool
+    defaults: SkillDefaults | None = None
+    overridden: tuple[str, ...] = ()
 
     def summary(self) -> str:
         lib = self.library
@@ -190,7 +316,10 @@ class ExtractionResult:
         fit = lib.metadata.get("fit", "tls")
         delays = (f"reaction delay: {self.delay} steps" if len(lib.lags) == 1
                   else f"delays {list(lib.lags)} steps")
-        lines = [f"{len(self.sequences)} episodes, {n} steps "
+        lines = [] if self.defaults is None else [
+            self.defaults.describe() + (f"; overridden: {', '.join(self.overridden)}"
+                                        if self.overridden else "")]
+        lines += [f"{len(self.sequences)} episodes, {n} steps "
                  f"({', '.join(sorted({sq.dataset_id for sq in self.sequences}))}); "
                  f"observations {list(lib.obs_keys or [])} (d_s={lib.d_s}), d_a={lib.d_a}",
                  delays
@@ -218,24 +347,71 @@ class ExtractionResult:
         return "\n".join(lines)
 
 
+def _resolve(dataset_ids: str | Sequence[str], data_path: str | os.PathLike | None,
+             defaults: bool | SkillDefaults | None, given: dict[str, Any],
+             extractor_kwargs: dict[str, Any]) -> tuple[SkillDefaults | None, dict[str, Any],
+                                                         dict[str, Any], list[str]]:
+    """``(defaults, settings, extractor options, overridden names)``: each given option (not
+    ``None``; extractor keyword arguments whenever passed) over the environment's default."""
+    d = (skill_defaults(dataset_ids, data_path) if defaults is True
+         else defaults if isinstance(defaults, SkillDefaults) else None)
+    if d is None and given["obs_keys"] is None:
+        where = ", ".join(sorted(skills_modules())) if defaults is True else ""
+        raise SkillsError(
+            "no skill defaults for these datasets' environment (defaults exist for "
+            f"{where or 'none here: defaults=False'}); give the observation keys (--obs-keys, "
+            "obs_keys=...) and the other options.")
+    base = {"obs_keys": (), "lags": "auto", "use_labels": False} if d is None else \
+        {"obs_keys": d.obs_keys, "lags": d.lags, "use_labels": d.use_labels}
+    settings = {k: base[k] if v is None else v for k, v in given.items()}
+    options = {**(dict(d.extractor) if d is not None else {}), **extractor_kwargs}
+    overridden = [] if d is None else (
+        [k for k, v in given.items() if v is not None and _norm(v) != _norm(base[k])]
+        + [k for k, v in extractor_kwargs.items() if _norm(d.extractor.get(k)) != _norm(v)])
+    return d, settings, options, overridden
+
+
+def _norm(v: Any) -> Any:
+    """A comparable form of an option value (tuples as lists, numbers as floats)."""
+    if isinstance(v, Mapping):
+        return {k: _norm(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_norm(x) for x in v]
+    return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else v
+
+
 def extract(
     dataset_ids: str | Sequence[str],
-    obs_keys: Sequence[str] = ("gauges",),
-    lags: int | Sequence[int] | str = "auto",
-    use_labels: bool = False,
+    obs_keys: Sequence[str] | None = None,
+    lags: int | Sequence[int] | str | None = None,
+    use_labels: bool | None = None,
     data_path: str | os.PathLike | None = None,
+    defaults: bool | SkillDefaults = True,
     **extractor_kwargs: Any,
 ) -> ExtractionResult:
-    """Primitives from recorded datasets. ``lags="auto"``: a single delay from
-    :func:`estimate_delay` (on the raw ``obs_keys``); an int ``d`` means the single delay ``d``
-    (``[d]``); a list is passed as is. ``use_labels``: one primitive per recorded label
-    (:func:`library_from_labels`); otherwise ``primordial.SkillExtractor`` segments without
-    labels and each primitive is named after the recorded label most of its steps carry.
-    ``extractor_kwargs`` go to ``SkillExtractor`` either way: ``fit="tls"|"ls"``, ``ridge``,
-    ``hinges={key: knots}``, ``traces={key: taus}`` (a key outside ``obs_keys`` is loaded too,
-    for gate-only traces), ``rank``, ``gate_keys`` (``"trace:KEY"`` for a key's traces)."""
+    """Primitives from recorded datasets, in one call.
+
+    Every setting left ``None`` (and every ``SkillExtractor`` option not passed) takes the
+    default of the environment the datasets were recorded in (:func:`skill_defaults`, declared
+    by its ``*_skills`` module; ``result.defaults``, printed by ``summary()``); what is given
+    overrides it. ``defaults=False``: no environment defaults (TLS on ``obs_keys``, which must
+    then be given, ``lags="auto"``, unsupervised); a :class:`SkillDefaults` instead uses those.
+
+    ``lags="auto"``: a single delay from :func:`estimate_delay` (on the raw ``obs_keys``); an
+    int ``d`` means the single delay ``d`` (``[d]``); a list is passed as is. ``use_labels``:
+    one primitive per recorded label (:func:`library_from_labels`); otherwise
+    ``primordial.SkillExtractor`` segments without labels and each primitive is named after the
+    recorded label most of its steps carry. ``extractor_kwargs`` go to ``SkillExtractor`` either
+    way: ``fit="tls"|"ls"``, ``ridge``, ``hinges={key: knots}``, ``traces={key: taus}`` (a key
+    outside ``obs_keys`` is loaded too, for gate-only traces), ``rank``, ``gate_keys``
+    (``"trace:KEY"`` for a key's traces), ``action_envelope``.
+    """
     from primordial import FeatureMap, SkillExtractor
 
+    d, settings, extractor_kwargs, overridden = _resolve(
+        dataset_ids, data_path, defaults,
+        {"obs_keys": obs_keys, "lags": lags, "use_labels": use_labels}, extractor_kwargs)
+    obs_keys, lags, use_labels = settings["obs_keys"], settings["lags"], settings["use_labels"]
     spec = FeatureMap(extractor_kwargs.get("hinges"), extractor_kwargs.get("traces"))
     keys = list(obs_keys)
     extra = [k for k in spec.traces if k not in keys]  # traced for the gate only
@@ -265,7 +441,14 @@ def extract(
         lib = ext.library_
         lib.metadata[PRIMITIVE_LABELS] = _majority_labels(ext.labels_, seqs, len(lib))
     lib.metadata.update(_provenance(seqs, data_path, keys))
-    return ExtractionResult(lib, ext, seqs, max(lag_list), table, use_labels)
+    lib.metadata["extraction"] = {
+        "obs_keys": keys, "lags": lags if isinstance(lags, str) else lag_list,
+        "use_labels": bool(use_labels), "extractor": extractor_kwargs,
+        "defaults": None if d is None else {"env_id": d.env_id, "task": d.task,
+                                            "source": d.source, "options": list(d.cli_args())},
+        "overridden": overridden}
+    return ExtractionResult(lib, ext, seqs, max(lag_list), table, bool(use_labels), d,
+                            tuple(overridden))
 
 
 def _check_traced(dataset_ids: str | Sequence[str], traced: Sequence[str],
@@ -393,15 +576,22 @@ def replay(
     env_kwargs: dict[str, Any] | None = None,
     render_mode: str | None = None,
     video: str | os.PathLike | None = None,
-) -> tuple[ReplaySummary, dict[str, float]]:
+) -> tuple[Any, dict[str, float]]:
     """Run a library's gate policy (``PrimitiveLibrary.policy``) on ``episodes`` random starts
     (seeds ``seed, seed + 1, ...``) of ``env_id``. Environment settings default to those the
     library's datasets were recorded with (``metadata["env_kwargs"]``, e.g. the task), updated
     by ``env_kwargs``. ``video`` (``.gif``, ``.mp4`` or a directory of PNGs) records the
-    episodes' frames (``render_mode="rgb_array"``, every second step). Returns the summary and
-    the share of steps each primitive acted."""
+    episodes' frames (``render_mode="rgb_array"``, every second step). The episodes are scored
+    by the environment's skills module (its ``run_policy``: for the PUMA's contact tasks a
+    ``puma_skills.ReplaySummary``). Returns the summary and the share of steps each primitive
+    acted."""
     from primordial import ObservationSpaceError
 
+    mod = skills_module(env_id)
+    if mod is None or not hasattr(mod, "run_policy"):
+        raise SkillsError(f"{env_id}: no episode scoring for replay here ("
+                          + ("no skills module declares it" if mod is None else
+                             f"{mod.__name__} has no run_policy; use replay_report") + ").")
     if int(episodes) < 1:
         raise SkillsError(f"episodes={episodes}: replay at least 1 episode.")
     lib = _library(library)
@@ -441,13 +631,35 @@ def replay(
             elif render_mode == "rgb_array":
                 e.render()
 
-        out = run_policy(env, policy, range(int(seed), int(seed) + int(episodes)),
-                         name="primitives", env_id=env_id, env_kwargs=kwargs, on_step=on_step)
+        out = mod.run_policy(env, policy, range(int(seed), int(seed) + int(episodes)),
+                             name="primitives", env_id=env_id, env_kwargs=kwargs, on_step=on_step)
     finally:
         env.close()
         if writer is not None:
             writer.close()
     return out, {n: float(u / max(used.sum(), 1)) for n, u in zip(names, used, strict=True)}
+
+
+def replay_report(
+    env_id: str,
+    library: Any,
+    episodes: int = 10,
+    seed: int = 1000,
+    env_kwargs: dict[str, Any] | None = None,
+    render_mode: str | None = None,
+    video: str | os.PathLike | None = None,
+) -> str:
+    """``sfm-skills replay``: the library replayed on ``env_id`` and scored by the environment's
+    skills module (``replay_report`` of ``sfm_toolkit/<name>_skills.py``), as text."""
+    import sfm_envs  # noqa: F401 - registers the environments
+
+    mod = skills_module(env_id)
+    if mod is None:
+        raise SkillsError(f"{env_id}: no skills module scores it (modules for "
+                          f"{sorted(skills_modules())}); replay with run_policy(env, policy, "
+                          "seeds) of your own scoring.")
+    return mod.replay_report(library, episodes=episodes, seed=seed, env_kwargs=env_kwargs,
+                             render_mode=render_mode, video=video)
 
 
 # -- transformations -------------------------------------------------------------------------

@@ -1,7 +1,9 @@
 """Wander-v0 skills: the recipe, scoring any controller in seeded arenas, and the baselines' glue.
 
-* The extraction recipe that works best (``WANDER_OBS_KEYS``, ``WANDER_LAGS``) and the
-  demonstration it is extracted from (``DEMO_*``); see ``docs/wander_skill.md``.
+* The extraction recipe that works best (``WANDER_OBS_KEYS``, ``WANDER_LAGS``), which is also
+  ``sfm-skills extract``'s default for Wander-v0 datasets (:func:`skill_defaults`, found by
+  :mod:`sfm_toolkit.skills` from the dataset's environment id), and the demonstration it is
+  extracted from (``DEMO_*``); see ``docs/wander_skill.md``.
 * Scoring: :func:`run_arena`, :func:`evaluate` (below).
 * Baselines on the same footing: :class:`LibraryFeatures` / :class:`FeaturePolicy` (a model,
   e.g. behaviour cloning, acting online on the very features the skill's library computes),
@@ -27,8 +29,10 @@ import numpy as np
 
 import sfm_envs  # noqa: F401
 from sfm_envs.envs.wander.metrics import EpisodeMetrics, EpisodeRecorder, summarize
+from sfm_toolkit.skills import SkillDefaults
 
-__all__ = ["ENV_ID", "run_arena", "evaluate", "steps_for_minutes", "make_training_env",
+__all__ = ["ENV_ID", "skill_defaults", "WANDER_DEFAULTS", "run_arena", "evaluate",
+           "steps_for_minutes", "make_training_env",
            "WANDER_OBS_KEYS", "WANDER_LAGS", "WANDER_USE_LABELS", "WANDER_EXTRACTOR",
            "WANDER_EXTRACT_ARGS", "DEMO_SEED", "DEMO_EPISODES", "DEMO_STEPS",
            "LibraryFeatures", "FeaturePolicy", "demonstration_features",
@@ -50,16 +54,25 @@ WANDER_EXTRACTOR: dict[str, Any] = {
     "gate_keys": ["trace:bump", "trace:stalled"],
     "action_envelope": 0.03,
 }
-WANDER_EXTRACT_ARGS = ("--use-labels", "--obs-keys", ",".join(WANDER_OBS_KEYS),
-                       "--lags", ",".join(str(v) for v in WANDER_LAGS), "--fit", "ls",
-                       "--hinges", "ranges:0.15,0.3,0.6", "--traces", "bump:10,40;stalled:10,40",
-                       "--gate-keys", "trace:bump,trace:stalled", "--action-envelope", "0.03")
+#: The recipe as ``sfm_toolkit.skills.SkillDefaults``: what ``sfm-skills extract`` uses on a
+#: Wander-v0 dataset when no option is given.
+WANDER_DEFAULTS = SkillDefaults(
+    env_id=ENV_ID, source=__name__, obs_keys=WANDER_OBS_KEYS, lags=WANDER_LAGS,
+    use_labels=WANDER_USE_LABELS, extractor=WANDER_EXTRACTOR,
+    why="chosen on validation arenas 100-111, docs/wander_skill.md")
+#: The same as ``sfm-skills extract`` options.
+WANDER_EXTRACT_ARGS = WANDER_DEFAULTS.cli_args()
 #: The demonstration: ``sfm-record sfm_envs/Wander-v0 --task wander --device scripted
 #: --stochastic --seed 500 --episodes 1 --max-episode-steps 6000`` (one 5-min episode).
 DEMO_SEED = 500
 DEMO_EPISODES = 1
 DEMO_STEPS = 6000
 ControllerFactory = Callable[[gym.Env], Any]
+
+
+def skill_defaults(env_kwargs: dict[str, Any]) -> SkillDefaults:
+    """The extraction defaults for a Wander-v0 dataset (the recipe, whatever the settings)."""
+    return WANDER_DEFAULTS
 
 
 def make_training_env(n_envs: int, episode_steps: int, seed: int, subprocess: bool = True
@@ -176,14 +189,17 @@ def demonstration_features(sequences: Sequence[Any], library: Any
 
 
 def replay_report(library: Any, episodes: int = 10, seed: int = 1000,
-                  env_kwargs: dict[str, Any] | None = None, render_mode: str | None = None
-                  ) -> str:
+                  env_kwargs: dict[str, Any] | None = None, render_mode: str | None = None,
+                  video: Any = None) -> str:
     """``sfm-skills replay sfm_envs/Wander-v0 skills.json``: the library's gate policy in arenas
     ``seed, seed + 1, ...`` (arena seed = reset seed), 5 simulated minutes each unless
     ``env_kwargs["max_episode_steps"]`` says otherwise; the Wander metrics per episode and
-    pooled, and the share of steps each primitive acted."""
+    pooled, and the share of steps each primitive acted (``video``: not for Wander-v0)."""
     from primordial import PrimitiveLibrary
 
+    if video is not None:
+        raise ValueError("the Wander-v0 replay writes no video; drop --video (or --render "
+                         "human to watch it).")
     lib = PrimitiveLibrary.load(library) if not isinstance(library, PrimitiveLibrary) \
         else library
     if int(episodes) < 1:
