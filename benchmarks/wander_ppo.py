@@ -27,6 +27,8 @@ import argparse
 import json
 import os
 import platform
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -35,6 +37,12 @@ import numpy as np
 import sfm_envs  # noqa: F401
 from sfm_envs.operators import make_operator
 from sfm_toolkit.wander_skills import ENV_ID, evaluate, make_training_env, steps_for_minutes
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks._results import add_arguments, provenance, results_dir, save_result  # noqa: E402
+
+DEPENDS_ON = ["sfm_envs/envs/wander", "sfm_envs/operators", "sfm_envs/sim.py",
+              "sfm_toolkit/wander_skills.py"]
 
 EVAL_KEYS = ("coverage", "collisions_per_minute", "stalled_fraction", "stuck_fraction",
              "escape_median", "jams_per_episode", "unescaped")
@@ -60,9 +68,18 @@ def main() -> None:
     parser.add_argument("--throughput", type=int, default=0, metavar="STEPS",
                         help="only measure vec-env steps/s (random actions) at 1 and 2 "
                              "subprocess workers, STEPS per worker, and exit")
+    add_arguments(parser)
     args = parser.parse_args()
+    if args.smoke:
+        folder = results_dir(args) or Path(tempfile.mkdtemp(prefix="wander_ppo_smoke"))
+        args.out, args.model = str(folder / "wander_ppo.json"), str(folder / "ppo_wander.zip")
+        args.steps, args.eval_every, args.eval_arenas, args.n_envs = 64, 64, [900], 1
+        args.eval_minutes = args.train_minutes = 0.05
+        args.throughput = args.throughput and 20
+    elif args.results_dir:
+        args.out = str(Path(args.results_dir) / "wander_ppo.json")
     if args.throughput:
-        throughput(args.throughput, args.train_minutes)
+        throughput(args.throughput, args.train_minutes, args, 1 if args.smoke else 3)
         return
 
     import torch
@@ -106,6 +123,7 @@ def main() -> None:
              "load_avg_1min": os.getloadavg()[0], **_point(s)}
         data["curve"].append(p)
         data["budget_steps"] = max(data["budget_steps"], args.steps)
+        data["provenance"] = provenance(DEPENDS_ON, smoke=args.smoke)
         tmp = out.with_suffix(".tmp")
         tmp.write_text(json.dumps(data, indent=1))
         tmp.replace(out)
@@ -124,7 +142,8 @@ def main() -> None:
     print(f"# done: {model.num_timesteps} steps, {train_wall:.0f} s training wall clock")
 
 
-def throughput(steps: int, train_minutes: float, repeats: int = 3) -> None:
+def throughput(steps: int, train_minutes: float, args: argparse.Namespace,
+               repeats: int = 3) -> None:
     """Env steps/s of ``SubprocVecEnv`` with 1 and 2 workers (and one plain env), random
     actions, resets included as they come; best of ``repeats``; with the load average."""
     import gymnasium as gym
@@ -134,35 +153,36 @@ def throughput(steps: int, train_minutes: float, repeats: int = 3) -> None:
     rng = np.random.default_rng(0)
     env = gym.make(ENV_ID, max_episode_steps=episode)
     env.reset(seed=0)
-    best = 0.0
+    rates = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         for _ in range(steps):
             _, _, te, tr, _ = env.step(rng.uniform(-1, 1, 2))
             if te or tr:
                 env.reset()
-        best = max(best, steps / (time.perf_counter() - t0))
+        rates.append(steps / (time.perf_counter() - t0))
     env.close()
-    out["results"]["single env, same process"] = best
+    out["results"]["single env, same process"] = max(rates)
+    out["runs"] = {"single env, same process": rates}
     for n in (1, 2):
         venv = make_training_env(n, episode, seed=0)
         venv.reset()
-        best = 0.0
+        rates = []
         for _ in range(repeats):
             t0 = time.perf_counter()
             for _ in range(steps):
                 venv.step(rng.uniform(-1, 1, (n, 2)).astype(np.float32))
-            best = max(best, n * steps / (time.perf_counter() - t0))
+            rates.append(n * steps / (time.perf_counter() - t0))
         venv.close()
-        out["results"][f"SubprocVecEnv x{n}"] = best
+        out["results"][f"SubprocVecEnv x{n}"] = max(rates)
+        out["runs"][f"SubprocVecEnv x{n}"] = rates
     out["load_avg_after"] = os.getloadavg()
     for k, v in out["results"].items():
-        print(f"{k:<28} {v:8.0f} env steps/s")
+        r = out["runs"][k]
+        print(f"{k:<28} {v:8.0f} env steps/s (best of {len(r)}; range {min(r):.0f}-{max(r):.0f})")
     print(f"load average (1, 5, 15 min) before {tuple(round(x, 1) for x in out['load_avg_before'])}"
           f", after {tuple(round(x, 1) for x in out['load_avg_after'])} on {os.cpu_count()} CPUs")
-    path = Path("benchmarks/results/wander_vec_throughput.json")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=1))
+    save_result("wander_vec_throughput", out, DEPENDS_ON, args)
 
 
 if __name__ == "__main__":

@@ -39,6 +39,7 @@ import argparse
 import json
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -67,6 +68,12 @@ from sfm_toolkit.wander_skills import (  # noqa: E402
 )
 
 sys.path.append(str(_HERE))  # for skill_baselines
+sys.path.insert(0, str(_HERE.parent))
+from benchmarks._results import add_arguments, provenance, results_dir  # noqa: E402
+
+DEPENDS_ON = ["sfm_toolkit/wander_skills.py", "sfm_toolkit/skills.py", "primordial",
+              "sfm_envs/envs/wander", "sfm_envs/operators", "sfm_envs/sim.py",
+              "benchmarks/skill_baselines.py"]
 
 DT = 0.05
 STUCK_10S = 10.0
@@ -175,7 +182,14 @@ def main() -> None:
     parser.add_argument("--tag", default="",
                         help="suffix of the skill/bc rows (several recipes in one results file)")
     parser.add_argument("--quiet", action="store_true")
+    add_arguments(parser)
     args = parser.parse_args()
+    if args.smoke:  # the scripted rows on one short arena, into --results-dir or a temp dir
+        args.methods, args.arenas, args.minutes = "teacher,naive", 1, 0.1
+        args.out = Path(results_dir(args) or tempfile.mkdtemp(prefix="wander_skill")) / (
+            "wander_skill.json")
+    elif args.results_dir:
+        args.out = Path(args.results_dir) / "wander_skill.json"
     keys = [k for k in args.obs_keys.split(",") if k]
     lags = [int(v) for v in args.lags.split(",")]
     methods = [m for m in args.methods.split(",") if m]
@@ -253,6 +267,7 @@ def main() -> None:
                                steps_for_minutes(curve["eval_minutes"]), deterministic=det)
             out["on_ppo_eval_protocol"] = {k: _finite(v) for k, v in s.items()}
         result["methods"][name] = {**info, **out}
+        result["provenance"] = provenance(DEPENDS_ON, smoke=args.smoke)  # of the last row
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(result, indent=1))
     report(result, curve)
