@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 export PIP_FIND_LINKS ?= /opt/wheels
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: setup test demo bench lint clean
+.PHONY: setup test demo bench figures lint clean
 
 setup: $(STAMP)
 
@@ -25,6 +25,16 @@ demo: setup
 
 bench: setup
 	$(BIN)/python benchmarks/calibration_accuracy.py
+
+# The results the docs quote that take minutes (docs/figures.md: which need a long run, and how
+# long); each saves benchmarks/results/NAME.json with its provenance; then the figures check.
+figures: setup
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[bench]"
+	nice $(BIN)/python benchmarks/calibration_accuracy.py
+	nice $(BIN)/python benchmarks/insitu.py
+	nice $(BIN)/python benchmarks/gui_frame_rate.py --repeats 3
+	nice $(BIN)/python -m benchmarks.primordial_puma
+	$(BIN)/python -m pytest -q tests/test_doc_figures.py
 
 lint: setup
 	$(BIN)/ruff check .

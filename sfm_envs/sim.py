@@ -69,8 +69,9 @@ from pybullet_utils.bullet_client import BulletClient  # noqa: E402
 GUI_OPTIONS = "--width=800 --height=600"
 #: ``configureDebugVisualizer`` flags set on a GUI connection: no side panels, no shadow pass,
 #: no RGB/depth/segmentation previews. With software OpenGL (Mesa llvmpipe, e.g. under Xvfb)
-#: frames went from 11-18 to 93-165 per second and the physics calls, which wait for the
-#: renderer, got 3-5 times faster (benchmarks/gui_frame_rate.py)
+#: frames are drawn several times faster and so are the physics calls, which wait for the
+#: renderer: the measured frame rates, old against new settings, with their spread over
+#: repeated runs, are in benchmarks/results/gui_frame_rate.json (benchmarks/gui_frame_rate.py)
 GUI_VISUALIZER_FLAGS: dict[int, int] = {
     pybullet.COV_ENABLE_GUI: 0,
     pybullet.COV_ENABLE_SHADOWS: 0,

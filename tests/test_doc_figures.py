@@ -1,0 +1,156 @@
+"""The figures quoted in the README and ``docs/`` against the results that produced them
+(issue 21). Fast: reads JSON only.
+
+Each row of ``FIGURES``: (doc file, the quoted text with ``{}`` where the figure stands, result
+name in ``benchmarks/results``, path in the result's ``data``, format). The test renders the
+saved value with the format, puts it in the text and asserts the doc contains it: a re-run that
+changes a figure fails here until the doc is updated, and a doc edit that changes a figure fails
+until the benchmark is re-run.
+
+A result is *stale* when a file it depends on (``provenance.depends_on``: the benchmark and the
+code it measures, hashed by their code without comments and docstrings) changed since it was
+made; ``test_results_are_current`` fails then, naming the benchmark to re-run
+(``docs/figures.md``). Results made before provenance was recorded (``LEGACY``) are listed with
+the commit that produced them and are not checked for staleness.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from benchmarks._results import stale
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+
+
+def pct(v: float) -> str:
+    return f"{100 * v:.1f}"
+
+
+def pct0(v: float) -> str:
+    return f"{100 * v:.0f}"
+
+
+def f3(v: float) -> str:
+    return f"{v:.3f}"
+
+
+def f2(v: float) -> str:
+    return f"{v:.2f}"
+
+
+def f1(v: float) -> str:
+    return f"{v:.1f}"
+
+
+def count(v: float) -> str:
+    return f"{int(v)}"
+
+
+REC = "recognition"
+GM, MATE = "replay.guarded_move", "replay.mating"
+WS = "methods.skill.summary"
+FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
+    # PUMA primitives (benchmarks/primordial_puma.py)
+    ("README.md", "agrees with the operator's label on {} % of", "primordial_puma",
+     f"{REC}.agreement", pct),
+    ("docs/skills.md", "held-out matings (labelled library from 60 s of matings): {} % of the",
+     "primordial_puma", f"{REC}.agreement", pct),
+    ("docs/skills.md", "`benchmarks/skill_baselines.py` (dynamax, told 2 states) {} %",
+     "primordial_puma", f"{REC}.em.agreement", pct),
+    ("docs/skills.md", "only) agrees on {} %", "primordial_puma", f"{REC}.gate_agreement", pct),
+    ("docs/skills.md", "recognition gives {} %", "primordial_puma",
+     f"{REC}.switch_penalty_only", pct),
+    ("docs/skills.md", "| guarded move: 10 N reached, 30 N never exceeded | {} %",
+     "primordial_puma", f"{GM}.0.success_rate", pct0),
+    ("docs/skills.md", "| 100 % | 100 % | {} % |", "primordial_puma", f"{GM}.2.success_rate",
+     pct0),
+    ("docs/skills.md", "| flat-plate mating (gate over guarded move / accommodation) | {} %",
+     "primordial_puma", f"{MATE}.0.success_rate", pct0),
+    ("docs/skills.md", "0.1 kg adapter untransformed {} %", "primordial_puma",
+     "frame.0\\.1 kg adapter.3.success_rate", pct0),
+    ("docs/skills.md", "re-tared 100 % ({} N); with a 0.5 kg tool", "primordial_puma",
+     "frame.0\\.1 kg adapter.4.final_force_mean", f2),
+    ("docs/skills.md", "with a 0.5 kg tool untransformed {} %", "primordial_puma",
+     "frame.0\\.5 kg tool.3.success_rate", pct0),
+    ("docs/skills.md", "`||K - K_B|| / ||K_B||`\n{} transformed", "primordial_puma",
+     "sensor.K_error_on_B.transformed", f3),
+    ("docs/skills.md", "{} untransformed; replay", "primordial_puma",
+     "sensor.K_error_on_B.untransformed", f3),
+    # the Wander skill (benchmarks/wander_skill.py)
+    ("docs/wander_skill.md", "the skill covers {} of\nthe arenas", "wander_skill",
+     f"{WS}.coverage", f3),
+    ("docs/wander_skill.md", "stalls on {} of its", "wander_skill",
+     f"{WS}.stalled_steps", count),
+    ("docs/wander_skill.md", "| **skill** (recipe, demo seed 500) | 5 min demo | 1 | **{}**",
+     "wander_skill", f"{WS}.coverage", f3),
+    ("docs/wander_skill.md", "collides twice as often as the teacher ({} against",
+     "wander_skill", f"{WS}.collisions_per_minute", f2),
+    ("README.md", "stuck {} % of the time", "wander_skill", f"{WS}.stuck_fraction_10s", pct),
+    # in situ (benchmarks/insitu.py)
+    ("docs/insitu.md", "the statistics are {} B", "insitu", "statistics_bytes",
+     lambda v: f"{v:,d}"),
+]
+
+# results made before provenance was kept: name -> where they came from (not checked for age)
+LEGACY = {
+    "wander_skill": "benchmarks/wander_skill.py at commit 956dd29 (Wander recipe, 2 CPUs)",
+    "wander_ppo": "benchmarks/wander_ppo.py --steps 1000000 (commits up to 956dd29)",
+    "wander_vec_throughput": "benchmarks/wander_ppo.py --throughput 2000 (before 956dd29)",
+}
+
+
+def _derived(name: str, data: dict[str, Any]) -> dict[str, Any]:
+    """Figures the docs quote that are counts of saved per-episode values."""
+    if name == "wander_skill":
+        s = data["methods"]["skill"]
+        steps = round(data["minutes"] * 60 / 0.05)
+        s["summary"]["stalled_steps"] = round(sum(e["stalled_fraction"] * steps
+                                                  for e in s["episodes"]))
+    return data
+
+
+def _load(name: str) -> dict[str, Any]:
+    path = RESULTS / f"{name}.json"
+    if not path.is_file():  # not produced yet on this checkout: nothing to compare
+        pytest.skip(f"{path.relative_to(ROOT)} missing: run the benchmark (docs/figures.md)")
+    doc = json.loads(path.read_text())
+    data = doc["data"] if "data" in doc and "provenance" in doc else doc
+    return _derived(name, data)
+
+
+def _get(data: Any, path: str) -> Any:
+    keys = [k.replace("\0", ".") for k in path.replace("\\.", "\0").split(".")]
+    for k in keys:
+        data = data[int(k)] if isinstance(data, list) else data[k]
+    return data
+
+
+@pytest.mark.parametrize(("doc", "text", "name", "path", "fmt"), FIGURES,
+                         ids=[f"{f[0]}:{f[2]}:{f[3]}" for f in FIGURES])
+def test_quoted_figure_matches_its_result(doc: str, text: str, name: str, path: str,
+                                          fmt: Callable[[Any], str]) -> None:
+    quoted = text.format(fmt(_get(_load(name), path)))
+    body = " ".join((ROOT / doc).read_text().split())
+    assert " ".join(quoted.split()) in body, (
+        f"{doc} should say {quoted!r} (benchmarks/results/{name}.json, {path})")
+
+
+@pytest.mark.parametrize("path", sorted(RESULTS.glob("*.json")), ids=lambda p: p.stem)
+def test_results_are_current(path: Path) -> None:
+    doc = json.loads(path.read_text())
+    if "provenance" not in doc:
+        assert path.stem in LEGACY, (f"{path.name} has no provenance: save it with "
+                                     "benchmarks/_results.save_result")
+        pytest.skip(f"legacy result: {LEGACY[path.stem]}")
+    prov = doc["provenance"]
+    assert not prov["smoke"], f"{path.name} is a --smoke result"
+    changed = stale(doc)
+    assert not changed, (f"{path.name} is older than the code it measures ({changed} changed "
+                         f"since commit {prov['commit'][:10]}): re-run `{prov['command']}`")
