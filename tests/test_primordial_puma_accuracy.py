@@ -41,7 +41,8 @@ def test_per_episode_offsets_recover_the_controller_a_pooled_offset_misfits():
            for name, p in (("pooled", pooled), ("within", within))}
     assert err["within"] < 0.02, err
     assert err["pooled"] > 5 * err["within"], err
-    # the pooled offset is kept for replay: the mean action at the mean reading
+    # the pooled offset is kept for replay: by definition the mean action at the mean reading
+    # (b = ā - K φ̄, a few roundings of O(1) means)
     F = np.concatenate([sq.sensors for sq in seqs])
     A = np.concatenate([sq.actions for sq in seqs])
     np.testing.assert_allclose(within.b_, A.mean(0) - within.K_ @ F.mean(0), atol=1e-12)

@@ -9,6 +9,7 @@ import warnings
 
 import gymnasium as gym
 import numpy as np
+import pybullet
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
@@ -103,8 +104,13 @@ def test_same_seed_same_observations_for_200_steps(env_id, kwargs):
 def test_close_twice(env_id, kwargs):
     env = make(env_id, **kwargs)
     env.reset(seed=0)
+    server = env.unwrapped.sim.client._client  # the PyBullet physics server id
+    assert pybullet.isConnected(physicsClientId=server)
     env.close()
-    env.close()
+    assert env.unwrapped.sim.client is None
+    assert not pybullet.isConnected(physicsClientId=server)
+    env.close()  # a second close is a no-op, not an error
+    assert env.unwrapped.sim.client is None
 
 
 def test_puma_use_after_close_is_a_clear_error():

@@ -85,7 +85,9 @@ def test_each_sensor_reads_the_contact_force_pybullet_reports(env_mu05, press):
     exp_a, exp_b, contact = expected_wrenches(env, info)
     mag = float(np.linalg.norm(contact))
     assert mag == pytest.approx(force, rel=0.02)  # the hybrid controller delivers the force
-    np.testing.assert_allclose(info["contact_force"], contact, rtol=1e-12, atol=1e-12)
+    # info's contact force is defined as this sum of PyBullet's contact report (the same floats,
+    # maybe in another order: round-off only)
+    np.testing.assert_allclose(info["contact_force"], contact, rtol=1e-12, atol=1e-12 * mag)
     for w, exp in ((info["wrench_a"], exp_a), (info["wrench_b"], exp_b)):
         assert np.linalg.norm(w[:3] - exp[:3]) < FORCE_TOL * mag, (w, exp)
         assert np.linalg.norm(w[3:] - exp[3:]) < TORQUE_TOL * env.dome_radius * mag, (w, exp)

@@ -27,6 +27,7 @@ from sfm_envs.operators import (
     DampingOperator,
     make_operator,
 )
+from sfm_envs.robots.puma import TCP_OFFSET
 
 ENV_ID = "sfm_envs/PumaWrist-v0"
 
@@ -83,9 +84,15 @@ def test_damping_operator_is_linear_in_the_raw_counts_with_the_documented_gain(t
         coef, *_ = np.linalg.lstsq(design, actions.astype(float), rcond=None)
         resid = actions - design @ coef
         assert np.abs(resid).max() < 1e-5
+        # derived from the documented physics, not the operator's own matrices: the true
+        # calibration gives [f; τ] at the sensor, the TCP sees τ - p × f (p = TCP_OFFSET), the
+        # operator's damping K_d maps that to a twist, the env scales actions by its speed limits
         u = env.unwrapped
-        cal = u.sensor.true_calibration_matrix
-        expected = (np.diag(1 / u._scale) @ op.K_d @ op._to_tcp @ cal).T
+        W = u.sensor.true_calibration_matrix  # (6, 8): counts -> sensor wrench
+        f, tau = W[:3], W[3:]
+        wrench_tcp = np.r_[f, tau - np.cross(TCP_OFFSET, f.T).T]
+        speed = np.array([u.max_linear_speed] * 3 + [u.max_angular_speed] * 3)
+        expected = (op.K_d @ wrench_tcp / speed[:, None]).T
         np.testing.assert_allclose(coef[:-1], expected, atol=1e-6)
         # the same fit shifted by one step is clearly worse: the delay is real
         seen_wrong = z[np.maximum(np.arange(len(actions)) - d + 1, 0)]

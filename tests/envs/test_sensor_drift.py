@@ -54,9 +54,15 @@ def test_drift_is_seeded_and_of_the_documented_size():
     # the readings follow the drifted truth
     s1.noise_std = 0.0
     s1.quantize = False
+    # odd part of the response: the drifted linear strain; even part: the drifted bias plus a
+    # per-gauge square no larger than the documented nonlinearity at full scale
+    z_pos, z_neg = s1.measure(WRENCH), s1.measure(-WRENCH)
     strain = WRENCH @ s1.true_shape
-    assert np.allclose(s1.measure(WRENCH), s1.true_bias + strain + s1._quadratic_per_count
-                       * strain**2)
+    np.testing.assert_allclose((z_pos - z_neg) / 2, strain, rtol=1e-12,
+                               atol=1e-12 * np.abs(z_pos).max())
+    square = (z_pos + z_neg) / 2 - s1.true_bias
+    assert np.all(np.abs(square) <= s1.nonlinearity * strain**2 / s1.full_scale_counts
+                  + 1e-12 * np.abs(z_pos).max())
 
 
 def test_bad_drift_settings_are_refused():

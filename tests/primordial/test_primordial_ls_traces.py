@@ -16,7 +16,7 @@ from primordial import (
     SkillExtractor,
 )
 from primordial.data import robust_scale
-from primordial.primitive import fit_primitive
+from primordial.primitive import COV_FLOOR, fit_primitive
 
 KNOTS = [0.2, 0.5]
 TAU = 5.0
@@ -39,7 +39,9 @@ def test_ls_recovers_k_and_b_on_exact_features_where_tls_does_not():
     assert np.abs(ls.K_[0] - K[0]).max() < 1e-10 and abs(ls.b_[0] - b[0]) < 1e-10
     assert np.abs(ls.K_[1] - K[1]).max() < 0.15  # the noisy row: statistical error only
     R = A - S @ ls.K_.T - ls.b_
-    np.testing.assert_allclose(ls.residual_cov_, R.T @ R / T + 1e-8 * np.diag(fa**2))
+    # by definition: the residuals' second moment plus the documented floor (COV_FLOOR in
+    # scaled units), which keeps a noise-free action's covariance invertible
+    np.testing.assert_allclose(ls.residual_cov_, R.T @ R / T + COV_FLOOR * np.diag(fa**2))
     assert ls.rank_ == 4 and ls.excited_directions_.shape == (4, 4)
     tls = fit_primitive(S, A, fs, fa)
     assert np.abs(tls.K_ - K).max() > 0.3
@@ -289,7 +291,6 @@ def test_segment_model_of_an_indefinite_residual_gram_is_projected_back():
     built indefinite by construction: a scatter with eigenvalues (4, 1, 0.3, -μ), μ = 1e-2,
     whose last two eigenvectors are the residual directions of the rank-2 TLS. Then ``W S Wᵀ``
     has one eigenvalue of order -μ, 1e4 times the covariance floor and far above round-off."""
-    from primordial.primitive import COV_FLOOR
     from primordial.segmentation import Model
 
     rng = np.random.default_rng(7)
