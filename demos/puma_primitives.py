@@ -34,10 +34,6 @@ from typing import Any
 import numpy as np
 
 PUMA = "sfm_envs/PumaWrist-v0"
-#: the proof-mass moment arms of the calibration waves (as demos/calibrate_wrist.py)
-ARMS = ((0.0, 0.0, 0.10), (0.07, 0.0, 0.10), (0.0, 0.07, 0.10))
-
-
 
 
 def record_demonstrations(data_path: Path, dataset_id: str, kind: str, episodes: int, seed: int,
@@ -71,34 +67,23 @@ class SensorCalibration:
 
 def calibrate_sensor(sensor_seed: int, data_path: Path, sweep_time: float = 180.0,
                      seed: int = 0) -> SensorCalibration:
-    """Shape from motion of one wrist sensor as ``demos/calibrate_wrist.py`` does it: three
-    recorded waves of a 1 kg proof mass (moment arms :data:`ARMS`), oriented and scaled by three
-    static holds per arm whose loads come from the robot's kinematics with realistic errors."""
+    """Shape from motion of one wrist sensor as ``demos/calibrate_wrist.py`` does it
+    (:mod:`sfm_toolkit.wrist_protocol`): three recorded waves of a 1 kg proof mass (moment arms
+    ``MOMENT_ARMS``), oriented and scaled by three static holds per arm whose loads come from the
+    robot's kinematics with realistic errors."""
     from calibration import ShapeFromMotionCalibrator
-    from demos.calibrate_wrist import (
-        Config,
-        known_load_poses,
-        record_holds,
-        record_wave,
-        reference_forces,
-        tool_side,
-    )
+    from sfm_toolkit.wrist_protocol import MOMENT_ARMS, ReferenceErrors, Session, wave_default
 
-    cfg = Config(sensor_seed=sensor_seed, seed=seed, sweep_time=sweep_time)
+    errors = ReferenceErrors()
     rng = np.random.default_rng(seed)
-    offsets = np.radians(cfg.errors.joint_offset_deg) * rng.standard_normal(6)
-    waves, known, arms_com = [], [], []
-    for k, arm in enumerate(ARMS):
-        m_tool, com = tool_side(cfg.proof_mass, arm)
-        waves.append(record_wave(cfg, data_path, f"sfm/puma-s{sensor_seed}/wave-arm{k}-v0", arm,
-                                 cfg.proof_mass, cfg.sweep_time, cfg.spin_speed,
-                                 progress=False))
-        holds = record_holds(cfg, data_path, f"sfm/puma-s{sensor_seed}/holds-arm{k}-v0", arm,
-                             known_load_poses(), cfg.proof_mass)
-        known.append((holds.Z, reference_forces(holds.q, m_tool, offsets, cfg.errors, rng)))
-        arms_com.append(com)
+    offsets = errors.joint_offsets(rng)
+    trials = Session(data_path, sensor_seed, seed).record_trials(
+        f"sfm/puma-s{sensor_seed}", MOMENT_ARMS, 1.0, sweep_time, wave_default("spin_speed"),
+        progress=False)
+    waves = trials.waves
+    known = trials.known_loads(offsets, errors, rng)
     sfm = ShapeFromMotionCalibrator(bias=True).fit_trials(
-        [w.Z for w in waves], moment_arms=arms_com, known_loads=known)
+        [w.Z for w in waves], moment_arms=trials.coms, known_loads=known)
     Z = np.vstack([w.Z for w in waves])
     W = np.vstack([w.W for w in waves])
     err = sfm.predict(Z) - W

@@ -1,27 +1,26 @@
-"""The pieces of ``demos/calibrate_wrist.py`` that its figures rest on (the whole job is
-``make demo``): the kinematic reference loads, the hold device and the inertial magnitudes."""
+"""The pieces of the wrist calibration protocol (:mod:`sfm_toolkit.wrist_protocol`) that the
+figures of ``demos/calibrate_wrist.py`` rest on (the whole job is ``make demo``): the kinematic
+reference loads, the hold device and the inertial magnitudes."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from demos.calibrate_wrist import (
-    Config,
+from sfm_toolkit.wrist_protocol import (
     ReferenceErrors,
+    Session,
+    gravity_in_sensor,
     inertial_magnitudes,
     known_load_poses,
     pose_grid,
-    record_holds,
-    record_wave,
     reference_forces,
     tool_side,
 )
 
 
 def test_kinematic_references_match_the_simulated_static_load(tmp_path) -> None:
-    cfg = Config()
     arm = (0.07, 0.0, 0.1)
-    holds = record_holds(cfg, tmp_path, "sfm/test/holds-v0", arm, known_load_poses(), 1.0)
+    holds = Session(tmp_path).record_holds("sfm/test/holds-v0", arm, known_load_poses(), 1.0)
     mass, com = tool_side(1.0, arm)
     exact = ReferenceErrors(joint_offset_deg=0.0, joint_noise_deg=0.0, mass_error=0.0)
     F = reference_forces(holds.q, mass, np.zeros(6), exact, np.random.default_rng(0))
@@ -33,17 +32,14 @@ def test_kinematic_references_match_the_simulated_static_load(tmp_path) -> None:
 
 
 def test_pose_grid_spreads_gravity_over_the_sphere() -> None:
-    from demos.calibrate_wrist import gravity_in_sensor
-
     g = np.array([gravity_in_sensor(q) for q in pose_grid(48)])
     u = g / np.linalg.norm(g, axis=1, keepdims=True)
     assert np.linalg.eigvalsh(np.cov(u.T))[0] > 0.2  # a uniform sphere gives 1/3
 
 
 def test_inertial_magnitudes_follow_the_true_load(tmp_path) -> None:
-    cfg = Config()
     arm = (0.07, 0.0, 0.1)
-    wave = record_wave(cfg, tmp_path, "sfm/test/wave-v0", arm, 1.0, 20.0, 2.0, progress=False)
+    wave = Session(tmp_path).record_wave("sfm/test/wave-v0", arm, 1.0, 20.0, 2.0, progress=False)
     mass, com = tool_side(1.0, arm)
     true = np.linalg.norm(wave.W[:, :3], axis=1) / (mass * 9.81)
     est = inertial_magnitudes(wave.tool_pose, com)
