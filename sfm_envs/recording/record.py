@@ -168,7 +168,36 @@ def _make_device(device: DeviceSpec, env: gym.Env, task: str | None, seed: int,
 def _warn_outside(space: gym.Space, value: Any, what: str) -> None:
     if not space.contains(value):
         warnings.warn(f"{what} is not in its space.\n{what}: {value}\nSpace: {space}",
-                      stacklevel=3)
+                      stacklevel=_caller_stacklevel())
+
+
+def _caller_stacklevel() -> int:
+    """The ``stacklevel`` (for a warning raised by our caller) of the first frame outside this
+    module: the warning points at the code that called :func:`record`."""
+    frame, level = sys._getframe(2), 2
+    while frame is not None and frame.f_code.co_filename == __file__:
+        frame, level = frame.f_back, level + 1
+    return level
+
+
+@dataclass
+class _Session:
+    """One recording's state: the environment (with the dataset's spec), the device and its
+    name, the step callback and the context it reads, the control period ``dt`` (s), the
+    summary being filled in, the optional pacer and progress bar, the journal and the buffer of
+    the episode in progress (``None`` between episodes)."""
+
+    env: gym.Env
+    dev: Any
+    device_name: str
+    callback: Callable[..., dict[str, Any]]
+    ctx: RecordingContext
+    dt: float
+    summary: RecordSummary
+    pacer: Any = None
+    bar: Any = None
+    journal: Journal | None = None
+    buf: Any = None
 
 
 def record(
@@ -211,6 +240,42 @@ def record(
     completed episodes are saved.
     """
     out = stream or sys.stdout
+    _check_arguments(dataset_id, episodes, options, env_kwargs)
+    from sfm_envs.teleop.base import RealtimePacer
+
+    with minari_path(data_path):
+        root = datasets_root()
+        _check_free(root, dataset_id, overwrite)
+        left = notice()
+        if left:
+            print(left, file=out, flush=True)
+        s = _open_session(env_id, task, device, seed, stochastic, env_kwargs, max_episode_steps,
+                          RecordSummary(dataset_id, None, 0, 0, 0.0, 0.0, root=root))
+        meta = _meta(s, env_id, task, seed, options, stochastic)
+        interrupted: BaseException | None = None
+        s.pacer = RealtimePacer(s.dt) if realtime else None
+        s.bar = make_progress(episodes, progress, f"{env_id} -> {dataset_id}")
+        t0 = time.perf_counter()
+        try:
+            s.journal = Journal.create(root, _journal_header(s, dataset_id, episodes, meta,
+                                                             author, description))
+            # a first Ctrl-C stops at the next step boundary, and is held off while saving
+            with SigintAtStepBoundary() as sigint:
+                interrupted = _record_episodes(s, episodes, seed, options, keep_partial, sigint)
+                _save(s, time.perf_counter() - t0, dataset_id, root, overwrite)
+        finally:
+            if s.journal is not None:
+                s.journal.release()  # kept on disk if saving failed: sfm-record --recover
+            s.env.close()
+            _call(s.dev, "close")
+        print(s.summary.describe(), file=out, flush=True)
+        if interrupted is not None:
+            raise RecordingInterrupted(s.summary) from interrupted
+        return s.summary
+
+
+def _check_arguments(dataset_id: str, episodes: int, options: dict[str, Any] | None,
+                     env_kwargs: dict[str, Any] | None) -> None:
     check_id(dataset_id)
     if int(episodes) < 1:
         raise ValueError(f"episodes={episodes!r} must be >= 1.")
@@ -221,139 +286,177 @@ def record(
     except (TypeError, ValueError) as exc:
         raise ValueError(f"env_kwargs={env_kwargs!r} must be JSON-serialisable (they are kept in "
                          f"the dataset's env spec): {exc}") from exc
+
+
+def _check_free(root: Path, dataset_id: str, overwrite: bool) -> None:
+    target = root / dataset_id
+    if target.exists() and not overwrite:
+        raise DatasetExistsError(
+            f"dataset {dataset_id!r} already exists at {target}; pass --overwrite "
+            "(overwrite=True) to replace it, or choose another name or version."
+        )
+
+
+def _open_session(env_id: str, task: str | None, device: DeviceSpec, seed: int,
+                  stochastic: bool, env_kwargs: dict[str, Any] | None,
+                  max_episode_steps: int | None, summary: RecordSummary) -> _Session:
+    """The environment, the device and the step callback; the environment is closed again if
+    the device cannot start (set-up errors are raised as they are)."""
+    from sfm_envs.teleop import HUMAN_DEVICES
+    from sfm_envs.teleop.base import control_period
+
+    # a person needs to see the robot: human devices open the GUI (the dataset's env spec
+    # is kept headless, see clean_spec)
+    human = isinstance(device, str) and device in HUMAN_DEVICES
+    raw_env = make_env(env_id, task, env_kwargs, max_episode_steps,
+                       render_mode="human" if human else None)
+    env = SpecOverride(raw_env, clean_spec(raw_env))
+    ctx = RecordingContext()
+    dt = control_period(raw_env)
+    try:
+        dev, device_name = _make_device(device, raw_env, task, seed, stochastic)
+        callback = make_step_callback(ctx)()
+    except BaseException:
+        env.close()
+        raise
+    return _Session(env, dev, device_name, callback, ctx, dt, summary)
+
+
+def _meta(s: _Session, env_id: str, task: str | None, seed: int,
+          options: dict[str, Any] | None, stochastic: bool) -> dict[str, Any]:
+    """The recording's metadata, kept in the dataset."""
+    return {
+        "env_id": env_id, "task": getattr(s.env.unwrapped, "task", task),
+        "device": s.device_name, "seed": int(seed), "options": options,
+        "stochastic": bool(stochastic), "env_attrs": env_attrs(s.env), "label_key": LABEL_KEY,
+        "state_key": STATE_KEY, "state_layout": STATE_LAYOUT,
+    }
+
+
+def _journal_header(s: _Session, dataset_id: str, episodes: int, meta: dict[str, Any],
+                    author: str, description: str | None) -> dict[str, Any]:
+    """What the journal (and then the dataset) records about the recording."""
+    return {
+        "dataset_id": dataset_id, "env_id": meta["env_id"], "episodes_requested": int(episodes),
+        "env_spec": s.env.spec.to_json() if s.env.spec is not None else None,
+        "algorithm_name": f"{s.device_name}:{meta['task']}", "author": author,
+        "description": description, "meta": meta,
+    }
+
+
+def _record_episodes(s: _Session, episodes: int, seed: int, options: dict[str, Any] | None,
+                     keep_partial: bool, sigint: SigintAtStepBoundary) -> BaseException | None:
+    """Record and stage every episode; return the Ctrl-C or exception that stopped them (the
+    partial episode then kept or dropped), or ``None``."""
+    try:
+        for ep in range(int(episodes)):
+            obs = _start_episode(s, ep, int(seed) + ep, copy.deepcopy(options))
+            n = _run_episode(s, ep, obs, sigint)
+            _flush_episode(s, n)
+    except (KeyboardInterrupt, Exception) as exc:
+        _end_partial(s, keep_partial)
+        s.summary.interrupted = ("Ctrl-C" if isinstance(exc, KeyboardInterrupt)
+                                 else f"{type(exc).__name__}: {exc}")
+        return exc
+    finally:
+        if s.bar is not None:
+            s.bar.close()
+    return None
+
+
+def _start_episode(s: _Session, ep: int, ep_seed: int, ep_options: dict[str, Any] | None) -> Any:
+    """Reset episode ``ep`` into a new buffer; return the first observation."""
     from minari.data_collector import EpisodeBuffer
 
-    from sfm_envs.teleop import HUMAN_DEVICES
-    from sfm_envs.teleop.base import RealtimePacer, control_period
+    s.journal.heartbeat(ep, 0, force=True)
+    obs, info = s.env.reset(seed=ep_seed, options=ep_options)
+    data = s.callback(env=s.env, obs=obs, info=info)
+    _warn_outside(s.env.observation_space, data["observation"], "Observation")
+    s.buf = EpisodeBuffer(id=ep, seed=ep_seed, options=ep_options,
+                          observations=data["observation"], infos=data["info"])
+    _call(s.dev, "reset")
+    if s.pacer is not None:
+        s.pacer.reset()
+    return obs
 
-    with minari_path(data_path):
-        root = datasets_root()
-        target = root / dataset_id
-        if target.exists() and not overwrite:
-            raise DatasetExistsError(
-                f"dataset {dataset_id!r} already exists at {target}; pass --overwrite "
-                "(overwrite=True) to replace it, or choose another name or version."
-            )
-        left = notice()
-        if left:
-            print(left, file=out, flush=True)
-        # a person needs to see the robot: human devices open the GUI (the dataset's env spec
-        # is kept headless, see clean_spec)
-        human = isinstance(device, str) and device in HUMAN_DEVICES
-        raw_env = make_env(env_id, task, env_kwargs, max_episode_steps,
-                           render_mode="human" if human else None)
-        env = SpecOverride(raw_env, clean_spec(raw_env))
-        ctx = RecordingContext()
-        dt = control_period(raw_env)
-        try:  # set-up errors (a device that cannot start) are raised as they are
-            dev, device_name = _make_device(device, raw_env, task, seed, stochastic)
-            callback = make_step_callback(ctx)()
-        except BaseException:
-            env.close()
-            raise
-        env_task = getattr(env.unwrapped, "task", task)
-        meta = {
-            "env_id": env_id, "task": env_task, "device": device_name, "seed": int(seed),
-            "options": options, "stochastic": bool(stochastic), "env_attrs": env_attrs(env),
-            "label_key": LABEL_KEY, "state_key": STATE_KEY, "state_layout": STATE_LAYOUT,
-        }
-        summary = RecordSummary(dataset_id, None, 0, 0, 0.0, 0.0, root=root)
-        interrupted: BaseException | None = None
-        journal: Journal | None = None
-        pacer = RealtimePacer(dt) if realtime else None
-        bar = make_progress(episodes, progress, f"{env_id} -> {dataset_id}")
-        t0 = time.perf_counter()
+
+def _run_episode(s: _Session, ep: int, obs: Any, sigint: SigintAtStepBoundary) -> int:
+    """Step until the environment or the device ends the episode; return its steps."""
+    n = 0
+    while True:
+        sigint.check()
+        obs, done = _step(s, obs)
+        n += 1
+        s.journal.heartbeat(ep, n)
+        if s.bar is not None and n % 50 == 0:
+            s.bar.set_postfix(steps=s.summary.steps + n, refresh=False)
+            s.bar.refresh()
+        if s.pacer is not None:
+            s.pacer.wait()
+        if done or bool(getattr(s.dev, "end_episode", False)):
+            return n
+
+
+def _act(s: _Session, obs: Any) -> Any:
+    """The action for ``obs``, and the label the recording stores with it."""
+    action = s.dev.action(obs)
+    s.ctx.label = str(getattr(s.dev, "label", "") or "")
+    return action
+
+
+def _step(s: _Session, obs: Any) -> tuple[Any, bool]:
+    """One step into the buffer; return the new observation and whether the env ended."""
+    action = _act(s, obs)
+    obs, rew, terminated, truncated, info = s.env.step(action)
+    data = s.callback(env=s.env, obs=obs, info=info, action=action, rew=rew,
+                      terminated=terminated, truncated=truncated)
+    _warn_outside(s.env.observation_space, data["observation"], "Observation")
+    _warn_outside(s.env.action_space, data["action"], "Action")
+    s.buf = s.buf.add_step_data(data)
+    return obs, terminated or truncated
+
+
+def _flush_episode(s: _Session, n: int) -> None:
+    """Stage the completed episode of ``n`` steps durably and count it."""
+    if not s.buf.terminations[-1]:
+        s.buf.truncations[-1] = True  # ended by the operator or a time limit
+    s.journal.add_episode(s.buf)
+    s.buf = None
+    s.summary.episodes += 1
+    s.summary.steps += n
+    s.summary.episode_steps.append(n)
+    if s.bar is not None:
+        s.bar.set_postfix(steps=s.summary.steps, refresh=False)
+        s.bar.update(1)
+
+
+def _end_partial(s: _Session, keep_partial: bool) -> None:
+    """Keep the interrupted episode (truncated) if asked and it has steps, else drop it."""
+    n_partial = len(s.buf) if s.buf is not None else 0
+    if keep_partial and n_partial > 0:
+        s.buf.truncations[-1] = not s.buf.terminations[-1]
+        s.journal.add_episode(s.buf, partial=True)
+        s.summary.kept_partial_steps = n_partial
+        s.summary.episodes += 1
+        s.summary.steps += n_partial
+        s.summary.episode_steps.append(n_partial)
+    else:
+        s.summary.discarded_steps = n_partial
+
+
+def _save(s: _Session, seconds: float, dataset_id: str, root: Path, overwrite: bool) -> None:
+    """Fill in the summary's times, turn the staged episodes into the dataset (if any) and
+    remove the staging directory."""
+    s.summary.seconds = seconds
+    s.summary.simulated_seconds = s.summary.steps * s.dt
+    if s.summary.episodes > 0:
         try:
-            journal = Journal.create(root, {
-                "dataset_id": dataset_id, "env_id": env_id, "episodes_requested": int(episodes),
-                "env_spec": env.spec.to_json() if env.spec is not None else None,
-                "algorithm_name": f"{device_name}:{env_task}", "author": author,
-                "description": description, "meta": meta,
-            })
-            # a first Ctrl-C stops at the next step boundary, and is held off while saving
-            with SigintAtStepBoundary() as sigint:
-                buf = None
-                try:
-                    for ep in range(int(episodes)):
-                        ep_seed = int(seed) + ep
-                        ep_options = copy.deepcopy(options)
-                        journal.heartbeat(ep, 0, force=True)
-                        obs, info = env.reset(seed=ep_seed, options=ep_options)
-                        data = callback(env=env, obs=obs, info=info)
-                        _warn_outside(env.observation_space, data["observation"], "Observation")
-                        buf = EpisodeBuffer(id=ep, seed=ep_seed, options=ep_options,
-                                            observations=data["observation"], infos=data["info"])
-                        _call(dev, "reset")
-                        if pacer is not None:
-                            pacer.reset()
-                        n = 0
-                        while True:
-                            sigint.check()
-                            action = dev.action(obs)
-                            ctx.label = str(getattr(dev, "label", "") or "")
-                            obs, rew, terminated, truncated, info = env.step(action)
-                            data = callback(env=env, obs=obs, info=info, action=action, rew=rew,
-                                            terminated=terminated, truncated=truncated)
-                            _warn_outside(env.observation_space, data["observation"],
-                                          "Observation")
-                            _warn_outside(env.action_space, data["action"], "Action")
-                            buf = buf.add_step_data(data)
-                            n += 1
-                            journal.heartbeat(ep, n)
-                            if bar is not None and n % 50 == 0:
-                                bar.set_postfix(steps=summary.steps + n, refresh=False)
-                                bar.refresh()
-                            if pacer is not None:
-                                pacer.wait()
-                            if terminated or truncated or bool(getattr(dev, "end_episode",
-                                                                       False)):
-                                break
-                        if not buf.terminations[-1]:
-                            buf.truncations[-1] = True  # ended by the operator or a time limit
-                        journal.add_episode(buf)
-                        buf = None
-                        summary.episodes += 1
-                        summary.steps += n
-                        summary.episode_steps.append(n)
-                        if bar is not None:
-                            bar.set_postfix(steps=summary.steps, refresh=False)
-                            bar.update(1)
-                except (KeyboardInterrupt, Exception) as exc:
-                    interrupted = exc
-                    n_partial = len(buf) if buf is not None else 0
-                    if keep_partial and n_partial > 0:
-                        buf.truncations[-1] = not buf.terminations[-1]
-                        journal.add_episode(buf, partial=True)
-                        summary.kept_partial_steps = n_partial
-                        summary.episodes += 1
-                        summary.steps += n_partial
-                        summary.episode_steps.append(n_partial)
-                    else:
-                        summary.discarded_steps = n_partial
-                    summary.interrupted = ("Ctrl-C" if isinstance(exc, KeyboardInterrupt)
-                                           else f"{type(exc).__name__}: {exc}")
-                finally:
-                    if bar is not None:
-                        bar.close()
-                summary.seconds = time.perf_counter() - t0
-                summary.simulated_seconds = summary.steps * dt
-                if summary.episodes > 0:
-                    try:
-                        summary.path, _ = build_dataset(journal, dataset_id, env, root,
-                                                        overwrite=overwrite)
-                    except Exception as exc:
-                        raise RuntimeError(
-                            f"saving dataset {dataset_id!r} failed ({type(exc).__name__}: "
-                            f"{exc}); the {summary.episodes} completed episode(s) are kept in "
-                            f"{journal.path}: run sfm-record --recover --data-path {root}"
-                        ) from exc
-                journal.remove()
-        finally:
-            if journal is not None:
-                journal.release()  # kept on disk if saving failed: sfm-record --recover
-            env.close()
-            _call(dev, "close")
-        print(summary.describe(), file=out, flush=True)
-        if interrupted is not None:
-            raise RecordingInterrupted(summary) from interrupted
-        return summary
+            s.summary.path, _ = build_dataset(s.journal, dataset_id, s.env, root,
+                                              overwrite=overwrite)
+        except Exception as exc:
+            raise RuntimeError(
+                f"saving dataset {dataset_id!r} failed ({type(exc).__name__}: "
+                f"{exc}); the {s.summary.episodes} completed episode(s) are kept in "
+                f"{s.journal.path}: run sfm-record --recover --data-path {root}"
+            ) from exc
+    s.journal.remove()
