@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 export PIP_FIND_LINKS ?= /opt/wheels
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: setup test demo bench figures lint clean
+.PHONY: setup test test-blas-kernel demo bench figures lint clean
 
 setup: $(STAMP)
 
@@ -19,6 +19,11 @@ $(STAMP): pyproject.toml constraints.txt
 
 test: setup
 	$(BIN)/python -m pytest -q
+
+# CI runs this after `make test`: the calibration and primordial tests under a second OpenBLAS
+# kernel, so a tolerance that holds on one CPU's rounding only fails here first.
+test-blas-kernel: setup
+	bash .ci/blas-kernel
 
 demo: setup
 	MPLBACKEND=Agg $(BIN)/python -m demos.main
