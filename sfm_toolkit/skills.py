@@ -655,6 +655,11 @@ def replay_report(
 
     mod = skills_module(env_id)
     if mod is None:
+        try:
+            gym.spec(env_id)
+        except gym.error.Error as exc:
+            raise SkillsError(f"cannot make {env_id!r}: {exc} (ids: import sfm_envs; "
+                              "sfm_envs.ENV_IDS).") from exc
         raise SkillsError(f"{env_id}: no skills module scores it (modules for "
                           f"{sorted(skills_modules())}); replay with run_policy(env, policy, "
                           "seeds) of your own scoring.")
