@@ -23,13 +23,17 @@ def display(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     if missing:
         pytest.skip(f"{' and '.join(missing)} not on PATH: GUI tests need the Debian packages "
                     "xvfb and xdotool (apt-get install -y xvfb xdotool; .ci/run does this)")
-    # a file, not a pipe nobody reads: a full pipe would block the server
+    # stderr to a file, not a pipe nobody reads: a full pipe would block the server
     log = tmp_path_factory.mktemp("xvfb") / "stderr.log"
     for _attempt in range(3):  # another process may take the number between check and start
         n = free_display()
+        # -noreset: by default the server resets when its last client leaves (every xdotool
+        # call while no window is open) and refuses connections meanwhile; a GUI starting then
+        # died with "cannot connect to X server" (2 of 5 runs on a loaded machine)
         with log.open("ab") as err:
             proc = subprocess.Popen(["Xvfb", f":{n}", "-screen", "0", "1280x1024x24",
-                                     "-nolisten", "tcp"], stdout=subprocess.DEVNULL, stderr=err)
+                                     "-nolisten", "tcp", "-noreset"], stdout=subprocess.DEVNULL,
+                                    stderr=err)
         sock = Path(f"/tmp/.X11-unix/X{n}")
         t0 = time.monotonic()  # 60 s: a hang guard, Xvfb starts in well under 1 s
         while not sock.exists() and proc.poll() is None and time.monotonic() - t0 < 60:
