@@ -35,6 +35,7 @@ from sfm_envs.operators.puma import (
 )
 from sfm_envs.operators.wander import (
     NaiveAvoider,
+    WanderStyle,
     WanderTeacher,
     make_naive_controller,
     make_wander_operator,
@@ -42,8 +43,8 @@ from sfm_envs.operators.wander import (
 
 __all__ = ["make_operator", "Operator", "CalibrateOperator", "DampingOperator",
            "ScriptedOperator", "GUARDED_MOVE_KD", "ACCOMMODATE_KD", "WanderTeacher",
-           "NaiveAvoider", "make_wander_operator", "make_naive_controller", "PressOperator",
-           "make_press_operator", "STRATA"]
+           "WanderStyle", "NaiveAvoider", "make_wander_operator", "make_naive_controller",
+           "PressOperator", "make_press_operator", "STRATA"]
 
 
 def make_operator(env: gym.Env, task: str | None = None, **kwargs: Any) -> Operator:

@@ -43,6 +43,19 @@ added to each wheel. Escape durations, turn angles and the meander come from the
 generator (``seed``). Delay, meander (the base class's wander), noise and seeding are the shared
 plumbing of :class:`sfm_envs.operators.base.Operator`.
 
+Operator styles, :class:`WanderStyle`
+-------------------------------------
+Real demonstrators differ. ``WanderTeacher(env, style=WanderStyle.draw(s))`` (or ``style=s``, an
+int seed; or a dict of the fields) is one seeded *operator style*: cruise speed 0.4-0.8, back-up
+speed 0.3-0.5, slow-down distance 0.5-0.9 m, reaction delay 2-8 steps (0.1-0.4 s), back-up
+duration drawn from ``[a, b]`` s with ``a`` in 0.4-0.9 and ``b - a`` in 0.3-0.8, turn angle drawn
+from ``[c, e]`` degrees with ``c`` in 45-90 and ``e - c`` in 45-100, turn preference ``open``
+(today's: the side with more open space; drawn with probability 1/2), ``left`` or ``right``
+(1/4 each: always that way), and jam patience ``jam_time`` 2.5-6 s (the dead-reckoned jam rule).
+``style=None`` (the default) is today's teacher, bit for bit: ``WanderStyle()`` holds its values
+(:data:`STYLE_RANGES` the ranges drawn from). A style's fields take precedence over the
+teacher's keyword arguments of the same name.
+
 The naive controller, :class:`NaiveAvoider`
 -------------------------------------------
 A Braitenberg-style reactive avoider that never backs up: forward speed ``v = cruise * clip((f -
@@ -59,8 +72,10 @@ is not trapped by a dead end's shape alone: inside a U the naive avoider usually
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -71,7 +86,8 @@ from sfm_envs.envs.wander import WanderEnv
 from sfm_envs.operators.base import Operator, unwrap_env
 from sfm_envs.robots.wander_robot import MAX_WHEEL_SPEED
 
-__all__ = ["WanderTeacher", "NaiveAvoider", "make_wander_operator", "make_naive_controller"]
+__all__ = ["WanderTeacher", "WanderStyle", "STYLE_RANGES", "TURN_PREFERENCES", "NaiveAvoider",
+           "make_wander_operator", "make_naive_controller"]
 
 _HALF_TRACK = WHEEL_SEPARATION / 2
 _V_MAX = MAX_WHEEL_SPEED * WHEEL_RADIUS  # m/s at action 1
@@ -106,6 +122,105 @@ class _RangeGeometry:
 def _wheels(v: float, omega: float) -> np.ndarray:
     """Wheel actions ``(l, r)`` for forward speed ``v`` and turn rate ``omega`` (action units)."""
     return np.array([v - omega * _HALF_TRACK, v + omega * _HALF_TRACK])
+
+
+#: how an operator picks the side to turn to after backing up
+TURN_PREFERENCES = ("open", "left", "right")
+#: the ranges :meth:`WanderStyle.draw` samples uniformly (``back_time``: the lower end and the
+#: width of the drawn duration's interval, s; ``turn_angle`` the same in degrees)
+STYLE_RANGES: dict[str, tuple[float, float]] = {
+    "cruise": (0.4, 0.8), "back_speed": (0.3, 0.5), "slow_distance": (0.5, 0.9),
+    "delay_steps": (2, 8), "back_time_low": (0.4, 0.9), "back_time_width": (0.3, 0.8),
+    "turn_angle_low": (45.0, 90.0), "turn_angle_width": (45.0, 100.0), "jam_time": (2.5, 6.0),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class WanderStyle:
+    """One demonstrator's style (module docstring: *Operator styles*). The defaults are today's
+    teacher; :meth:`draw` samples a plausible one from :data:`STYLE_RANGES`.
+
+    ``cruise``, ``back_speed`` (fractions of full wheel speed), ``slow_distance`` (m),
+    ``delay_steps`` (reaction delay, steps), ``back_time`` (s) and ``turn_angle`` (degrees):
+    the ``(low, high)`` intervals the back-up duration and the turn angle of each escape are drawn
+    from, ``turn_preference`` (one of :data:`TURN_PREFERENCES`), ``jam_time`` (s), ``seed``: the
+    seed it was drawn with (``None``: not drawn).
+    """
+
+    cruise: float = 0.6
+    back_speed: float = 0.4
+    slow_distance: float = 0.7
+    delay_steps: int = 4
+    back_time: tuple[float, float] = (0.6, 1.2)
+    turn_angle: tuple[float, float] = (60.0, 150.0)
+    turn_preference: str = "open"
+    jam_time: float = 4.0
+    seed: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.turn_preference not in TURN_PREFERENCES:
+            raise ValueError(f"turn_preference={self.turn_preference!r}: one of "
+                             f"{TURN_PREFERENCES}.")
+        for name in ("back_time", "turn_angle"):
+            lo, hi = getattr(self, name)
+            if not 0 < lo <= hi:
+                raise ValueError(f"{name}={getattr(self, name)!r}: need 0 < low <= high.")
+            object.__setattr__(self, name, (float(lo), float(hi)))
+        if int(self.delay_steps) < 0 or self.jam_time <= 0:
+            raise ValueError(f"delay_steps={self.delay_steps!r} must be >= 0 and "
+                             f"jam_time={self.jam_time!r} > 0.")
+
+    @classmethod
+    def draw(cls, seed: int) -> WanderStyle:
+        """A seeded style, every field uniform within :data:`STYLE_RANGES` (the turn preference
+        ``open`` with probability 1/2, ``left`` and ``right`` 1/4 each)."""
+        rng = np.random.default_rng([int(seed), 0x57A1E])
+        r = STYLE_RANGES
+
+        def u(key: str) -> float:
+            return float(rng.uniform(*r[key]))
+
+        back_lo, back_w = u("back_time_low"), u("back_time_width")
+        turn_lo, turn_w = u("turn_angle_low"), u("turn_angle_width")
+        lo, hi = r["delay_steps"]
+        return cls(cruise=round(u("cruise"), 3), back_speed=round(u("back_speed"), 3),
+                   slow_distance=round(u("slow_distance"), 3),
+                   delay_steps=int(rng.integers(int(lo), int(hi) + 1)),
+                   back_time=(round(back_lo, 2), round(back_lo + back_w, 2)),
+                   turn_angle=(round(turn_lo, 1), round(turn_lo + turn_w, 1)),
+                   turn_preference=str(rng.choice(TURN_PREFERENCES, p=[0.5, 0.25, 0.25])),
+                   jam_time=round(u("jam_time"), 2), seed=int(seed))
+
+    @classmethod
+    def coerce(cls, style: WanderStyle | int | Mapping[str, Any] | None) -> WanderStyle | None:
+        """``None``, a style, a seed (:meth:`draw`) or a dict of fields (:meth:`as_dict`)."""
+        if style is None or isinstance(style, WanderStyle):
+            return style
+        if isinstance(style, Mapping):
+            fields = {f.name for f in dataclasses.fields(cls)}
+            unknown = sorted(set(style) - fields)
+            if unknown:
+                raise ValueError(f"style: unknown field(s) {unknown}; fields {sorted(fields)}.")
+            kw = dict(style)
+            for name in ("back_time", "turn_angle"):
+                if name in kw:
+                    kw[name] = tuple(kw[name])
+            return cls(**kw)
+        if isinstance(style, (int, np.integer)) and not isinstance(style, bool):
+            return cls.draw(int(style))
+        raise TypeError(f"style={style!r}: a WanderStyle, a seed (int) or a dict of fields.")
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready fields (tuples as lists), e.g. for a dataset's metadata."""
+        return {k: list(v) if isinstance(v, tuple) else v
+                for k, v in dataclasses.asdict(self).items()}
+
+    def teacher_kwargs(self) -> dict[str, Any]:
+        """The :class:`WanderTeacher` keyword arguments this style sets."""
+        d = dataclasses.asdict(self)
+        d.pop("seed")
+        d["delay_steps"] = int(d["delay_steps"])
+        return d
 
 
 class NaiveAvoider(Operator):
@@ -160,6 +275,14 @@ class WanderTeacher(Operator):
         White noise on each wheel when ``deterministic=False``.
     meander_std, meander_time:
         The OU meander of the turn rate (action units of ``omega``) and its correlation time.
+    back_time, turn_angle:
+        ``(low, high)`` of the uniform back-up duration (s) and turn angle (degrees) drawn for
+        each escape (150-210 degrees when turning round).
+    turn_preference:
+        ``"open"`` (the side with more open space), ``"left"`` or ``"right"``.
+    style:
+        A :class:`WanderStyle` (or a seed to draw one, or a dict of its fields) whose fields
+        replace the arguments of the same names; ``None``: the arguments as given.
     """
 
     label = "wander"
@@ -181,8 +304,23 @@ class WanderTeacher(Operator):
         k_avoid: float = 5.0,
         jam_radius: float = 0.2,
         jam_time: float = 4.0,
+        back_time: tuple[float, float] = (0.6, 1.2),
+        turn_angle: tuple[float, float] = (60.0, 150.0),
+        turn_preference: str = "open",
+        style: WanderStyle | int | Mapping[str, Any] | None = None,
     ) -> None:
         base = _wander_env(env)
+        #: the operator style (``None``: the keyword arguments as given)
+        self.style = WanderStyle.coerce(style)
+        if self.style is not None:
+            kw = self.style.teacher_kwargs()
+            cruise, back_speed, slow_distance = kw["cruise"], kw["back_speed"], \
+                kw["slow_distance"]
+            delay_steps, jam_time = kw["delay_steps"], kw["jam_time"]
+            back_time, turn_angle = kw["back_time"], kw["turn_angle"]
+            turn_preference = kw["turn_preference"]
+        if turn_preference not in TURN_PREFERENCES:
+            raise ValueError(f"turn_preference={turn_preference!r}: one of {TURN_PREFERENCES}.")
         for name, value in (("cruise", cruise), ("back_speed", back_speed)):
             if not (0 < value <= 1):
                 raise ValueError(f"{name}={value!r} must be within (0, 1].")
@@ -201,6 +339,9 @@ class WanderTeacher(Operator):
         self.slow_distance, self.avoid_distance = float(slow_distance), float(avoid_distance)
         self.k_open, self.k_avoid = float(k_open), float(k_avoid)
         self.jam_radius = float(jam_radius)
+        self.back_time = (float(back_time[0]), float(back_time[1]))
+        self.turn_angle = (float(turn_angle[0]), float(turn_angle[1]))
+        self.turn_preference = str(turn_preference)
         self.reset()
 
     # -- interface -------------------------------------------------------------------------
@@ -255,11 +396,14 @@ class WanderTeacher(Operator):
         self.mode = "back"
         self.n_escapes += 1
         self._escapes.append(self.steps)
-        self._timer = int(round(self._rng.uniform(0.6, 1.2) / self.dt))
-        self._turn_left = bool(d[g.left].sum() >= d[g.right].sum())
+        self._timer = int(round(self._rng.uniform(*self.back_time) / self.dt))
+        if self.turn_preference == "open":
+            self._turn_left = bool(d[g.left].sum() >= d[g.right].sum())
+        else:
+            self._turn_left = self.turn_preference == "left"
         turn_round = len(self._escapes) == 3 and \
             (self.steps - self._escapes[0]) * self.dt < 20.0
-        lo, hi = (150.0, 210.0) if turn_round else (60.0, 150.0)
+        lo, hi = (150.0, 210.0) if turn_round else self.turn_angle
         self._turn_goal = math.radians(self._rng.uniform(lo, hi))
         self._trail.clear()
         self._close_steps = 0

@@ -53,6 +53,10 @@ def record_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--options", default=None, help="JSON object of reset options")
     p.add_argument("--stochastic", action="store_true",
                    help="scripted operator with its white command noise (deterministic=False)")
+    p.add_argument("--operator-style", type=int, default=None, metavar="SEED",
+                   help="with --device scripted on Wander-v0: the teacher in the operator style "
+                        "drawn with this seed (sfm_envs.operators.wander.WanderStyle.draw; kept "
+                        "in the dataset's description); default: the teacher as it is")
     p.add_argument("--keep-partial", action="store_true",
                    help="on Ctrl-C keep the interrupted episode too (marked truncated)")
     p.add_argument("--no-progress", action="store_true",
@@ -74,14 +78,21 @@ def record_main(argv: Sequence[str] | None = None) -> int:
         p.error("the following arguments are required: "
                 + ", ".join(n for n, v in (("env_id", a.env_id), ("--dataset-id", a.dataset_id))
                             if v is None))
+    device: Any = a.device
+    description = None
+    if a.operator_style is not None:
+        if a.device != "scripted":
+            p.error("--operator-style is a scripted operator's style: use --device scripted")
+        device, description = _styled_teacher(a)
     try:
-        record(a.env_id, a.dataset_id, task=a.task, device=a.device, episodes=a.episodes,
+        record(a.env_id, a.dataset_id, task=a.task, device=device, episodes=a.episodes,
                seed=a.seed, data_path=a.data_path, overwrite=a.overwrite,
                realtime=True if (a.realtime or a.device != "scripted") else False,
                env_kwargs=_json_arg(a.env_kwargs, "--env-kwargs"),
                max_episode_steps=a.max_episode_steps,
                options=_json_arg(a.options, "--options"), stochastic=a.stochastic,
-               progress=not a.no_progress, keep_partial=a.keep_partial)
+               progress=not a.no_progress, keep_partial=a.keep_partial,
+               description=description)
     except RecordingInterrupted as exc:
         cause = exc.__cause__
         if isinstance(cause, KeyboardInterrupt):
@@ -96,6 +107,35 @@ def record_main(argv: Sequence[str] | None = None) -> int:
         print(f"sfm-record: error: {exc}", file=sys.stderr)
         return 2
     return 0
+
+
+#: the dataset description's marker before the operator style's JSON
+STYLE_MARKER = "operator style "
+
+
+def _styled_teacher(a: argparse.Namespace) -> tuple[Any, str]:
+    """The scripted device driving the Wander teacher in style ``a.operator_style`` (seeded
+    like ``--device scripted``) and the dataset description naming the style."""
+    from sfm_envs.operators import WanderStyle, make_operator
+    from sfm_envs.teleop import ScriptedDevice
+
+    style = WanderStyle.draw(a.operator_style)
+
+    def make(env: Any) -> ScriptedDevice:
+        op = make_operator(env, a.task, seed=a.seed, style=style)
+        return ScriptedDevice(env, task=a.task, deterministic=not a.stochastic, operator=op)
+
+    text = (f"scripted demonstration(s) of {a.env_id} task {a.task!r}, first seed {a.seed}; "
+            f"{STYLE_MARKER}{json.dumps(style.as_dict(), sort_keys=True)}")
+    return make, text
+
+
+def operator_style(description: str | None) -> dict[str, Any] | None:
+    """The operator style recorded by ``sfm-record --operator-style`` in a dataset's
+    description (``None``: none recorded)."""
+    if not description or STYLE_MARKER not in description:
+        return None
+    return json.loads(description.split(STYLE_MARKER, 1)[1])
 
 
 def replay_main(argv: Sequence[str] | None = None) -> int:
