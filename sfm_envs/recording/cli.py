@@ -12,6 +12,7 @@ from sfm_envs.recording.common import DatasetError
 from sfm_envs.recording.record import RecordingInterrupted, record
 from sfm_envs.recording.recover import recover
 from sfm_envs.recording.replay import replay
+from sfm_envs.teleop.takeover import load_policy
 
 
 def _json_arg(text: str | None, what: str) -> dict[str, Any] | None:
@@ -39,6 +40,13 @@ def record_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--task", default=None, help="task (env kwarg and operator), e.g. calibrate")
     p.add_argument("--device", default="scripted", choices=("scripted", "keyboard", "gamepad"))
     p.add_argument("--episodes", type=int, default=1)
+    p.add_argument("--policy", default=None,
+                   help="a policy file (e.g. skills.json from sfm-skills extract) that drives; "
+                        "the device takes over to correct it (keyboard: while a drive key is "
+                        "held; gamepad: while button 1 is held; scripted: by its rules)")
+    p.add_argument("--policy-loader", default=None, metavar="MODULE:FUNCTION",
+                   help="function(path, env) -> policy that loads --policy (default: the "
+                        "toolkit's, sfm_toolkit.corrections:load_policy)")
     p.add_argument("--dataset-id", default=None,
                    help="e.g. sfm/puma-calibrate/scripted-v0 (with --recover: only the runs "
                         "that recorded this id)")
@@ -85,6 +93,8 @@ def record_main(argv: Sequence[str] | None = None) -> int:
             p.error("--operator-style is a scripted operator's style: use --device scripted")
         device, description = _styled_teacher(a)
     try:
+        policy = None if a.policy is None else load_policy(
+            a.policy, **({} if a.policy_loader is None else {"loader": a.policy_loader}))
         record(a.env_id, a.dataset_id, task=a.task, device=device, episodes=a.episodes,
                seed=a.seed, data_path=a.data_path, overwrite=a.overwrite,
                realtime=True if (a.realtime or a.device != "scripted") else False,
@@ -92,7 +102,7 @@ def record_main(argv: Sequence[str] | None = None) -> int:
                max_episode_steps=a.max_episode_steps,
                options=_json_arg(a.options, "--options"), stochastic=a.stochastic,
                progress=not a.no_progress, keep_partial=a.keep_partial,
-               description=description)
+               description=description, policy=policy)
     except RecordingInterrupted as exc:
         cause = exc.__cause__
         if isinstance(cause, KeyboardInterrupt):

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import gymnasium as gym
+import numpy as np
 
 from sfm_envs.recording.common import (
     LABEL_KEY,
@@ -43,6 +44,7 @@ from sfm_envs.recording.infos import RecordingContext, make_step_callback
 from sfm_envs.recording.journal import Journal
 from sfm_envs.recording.progress import progress as make_progress
 from sfm_envs.recording.recover import build_dataset, notice
+from sfm_envs.teleop.takeover import ACTOR_KEY, POLICY_ACTION_KEY
 
 STATE_LAYOUT = "per movable body: pos(3) quat(4) linvel(3) angvel(3) q(n) qd(n)"
 
@@ -62,6 +64,9 @@ class RecordSummary:
     discarded_steps: int = 0
     kept_partial_steps: int = 0
     root: Path | None = None
+    #: with a policy: handovers to the operator, and the steps the operator acted
+    takeovers: int | None = None
+    operator_steps: int | None = None
 
     def describe(self) -> str:
         """The end-of-recording summary (several lines)."""
@@ -76,6 +81,9 @@ class RecordSummary:
                          "episode was kept.")
         lines.append(f"recorded {self.episodes} episode(s), {self.steps} steps "
                      f"({self.simulated_seconds:.1f} s simulated) in {self.seconds:.1f} s")
+        if self.takeovers is not None:
+            lines.append(f"the operator took over {self.takeovers} time(s) and acted "
+                         f"{self.operator_steps} step(s); the policy acted the others")
         if self.path is not None:
             lines.append(f"dataset {self.dataset_id} at {self.path}")
             lines.append(f"load it with minari.load_dataset({self.dataset_id!r}) "
@@ -149,10 +157,21 @@ def _call(obj: Any, name: str) -> None:
 
 
 def _make_device(device: DeviceSpec, env: gym.Env, task: str | None, seed: int,
-                 stochastic: bool) -> tuple[Any, str]:
+                 stochastic: bool, policy: Any = None) -> tuple[Any, str]:
     from sfm_envs.teleop import make_device
 
     env_task = getattr(env.unwrapped, "task", None) if task is None else task
+    if policy is not None:
+        from sfm_envs.teleop.takeover import ScriptedTakeover, Takeover, make_takeover
+
+        if isinstance(device, str):
+            dev = make_takeover(device, env, policy, task=env_task, seed=seed,
+                                deterministic=not stochastic)
+        else:  # a takeover device, or a scripted teacher's device (e.g. in a style)
+            dev = device(env)
+            if not isinstance(dev, Takeover):
+                dev = ScriptedTakeover(env, policy, dev)
+        return dev, dev.name
     if isinstance(device, str):
         kw = {"deterministic": not stochastic} if device == "scripted" else {}
         dev: Any = make_device(device, env, task=env_task, seed=seed, **kw)
@@ -198,6 +217,8 @@ class _Session:
     bar: Any = None
     journal: Journal | None = None
     buf: Any = None
+    #: with a policy: the per-step ``actor`` and ``policy_action`` infos of the last action
+    takeover: dict[str, Any] | None = None
 
 
 def record(
@@ -219,6 +240,7 @@ def record(
     author: str = "sfm-toolkit",
     description: str | None = None,
     keep_partial: bool = False,
+    policy: Any = None,
 ) -> RecordSummary:
     """Record ``episodes`` demonstrations of ``env_id`` into the Minari dataset ``dataset_id``.
 
@@ -236,6 +258,12 @@ def record(
     messages go to ``stream`` (default stdout); ``keep_partial`` keeps an interrupted episode,
     marked truncated.
 
+    ``policy`` (an object with SB3's ``predict``, or a callable ``env -> policy``) drives and
+    the device takes over to correct it (:mod:`sfm_envs.teleop.takeover`: the scripted teacher
+    by its rules, the keyboard while a drive key is held, the gamepad while a button is held);
+    every step then also records ``info["actor"]`` (``"policy"`` or ``"operator"``) and
+    ``info["policy_action"]`` (the policy's proposed action), at the reset ``""`` and zeros.
+
     Raises :class:`RecordingInterrupted` after Ctrl-C or an exception mid-episode, once the
     completed episodes are saved.
     """
@@ -250,7 +278,7 @@ def record(
         if left:
             print(left, file=out, flush=True)
         s = _open_session(env_id, task, device, seed, stochastic, env_kwargs, max_episode_steps,
-                          RecordSummary(dataset_id, None, 0, 0, 0.0, 0.0, root=root))
+                          RecordSummary(dataset_id, None, 0, 0, 0.0, 0.0, root=root), policy)
         meta = _meta(s, env_id, task, seed, options, stochastic)
         interrupted: BaseException | None = None
         s.pacer = RealtimePacer(s.dt) if realtime else None
@@ -264,6 +292,9 @@ def record(
                 interrupted = _record_episodes(s, episodes, seed, options, keep_partial, sigint)
                 _save(s, time.perf_counter() - t0, dataset_id, root, overwrite)
         finally:
+            if s.takeover is not None:
+                s.summary.takeovers = int(s.dev.takeovers)
+                s.summary.operator_steps = int(s.dev.operator_steps)
             if s.journal is not None:
                 s.journal.release()  # kept on disk if saving failed: sfm-record --recover
             s.env.close()
@@ -299,7 +330,8 @@ def _check_free(root: Path, dataset_id: str, overwrite: bool) -> None:
 
 def _open_session(env_id: str, task: str | None, device: DeviceSpec, seed: int,
                   stochastic: bool, env_kwargs: dict[str, Any] | None,
-                  max_episode_steps: int | None, summary: RecordSummary) -> _Session:
+                  max_episode_steps: int | None, summary: RecordSummary,
+                  policy: Any = None) -> _Session:
     """The environment, the device and the step callback; the environment is closed again if
     the device cannot start (set-up errors are raised as they are)."""
     from sfm_envs.teleop import HUMAN_DEVICES
@@ -314,12 +346,16 @@ def _open_session(env_id: str, task: str | None, device: DeviceSpec, seed: int,
     ctx = RecordingContext()
     dt = control_period(raw_env)
     try:
-        dev, device_name = _make_device(device, raw_env, task, seed, stochastic)
+        dev, device_name = _make_device(device, raw_env, task, seed, stochastic, policy)
         callback = make_step_callback(ctx)()
     except BaseException:
         env.close()
         raise
-    return _Session(env, dev, device_name, callback, ctx, dt, summary)
+    s = _Session(env, dev, device_name, callback, ctx, dt, summary)
+    if policy is not None:
+        s.takeover = _takeover_info(env, "", np.zeros(env.action_space.shape,
+                                                      dtype=env.action_space.dtype))
+    return s
 
 
 def _meta(s: _Session, env_id: str, task: str | None, seed: int,
@@ -370,6 +406,9 @@ def _start_episode(s: _Session, ep: int, ep_seed: int, ep_options: dict[str, Any
 
     s.journal.heartbeat(ep, 0, force=True)
     obs, info = s.env.reset(seed=ep_seed, options=ep_options)
+    if s.takeover is not None:  # the reset's info: no actor yet
+        info = _with_takeover(info, _takeover_info(s.env, "", np.zeros_like(
+            s.takeover[POLICY_ACTION_KEY])))
     data = s.callback(env=s.env, obs=obs, info=info)
     _warn_outside(s.env.observation_space, data["observation"], "Observation")
     s.buf = EpisodeBuffer(id=ep, seed=ep_seed, options=ep_options,
@@ -398,16 +437,36 @@ def _run_episode(s: _Session, ep: int, obs: Any, sigint: SigintAtStepBoundary) -
 
 
 def _act(s: _Session, obs: Any) -> Any:
-    """The action for ``obs``, and the label the recording stores with it."""
+    """The action for ``obs``, and the label the recording stores with it (with a policy: who
+    acted and what the policy proposed, from the takeover device)."""
     action = s.dev.action(obs)
     s.ctx.label = str(getattr(s.dev, "label", "") or "")
+    if s.takeover is not None:
+        s.takeover = _takeover_info(s.env, s.dev.actor, s.dev.policy_action)
     return action
+
+
+def _takeover_info(env: gym.Env, actor: str, policy_action: Any) -> dict[str, Any]:
+    space = env.action_space
+    return {ACTOR_KEY: str(actor),
+            POLICY_ACTION_KEY: np.asarray(policy_action, dtype=space.dtype).reshape(space.shape)}
+
+
+def _with_takeover(info: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    """``info`` with the takeover keys added (the environment must not have them)."""
+    clash = sorted(set(info) & set(extra))
+    if clash:
+        raise ValueError(f"the environment's info already has {clash}; a recording with a "
+                         "policy reserves them.")
+    return {**info, **extra}
 
 
 def _step(s: _Session, obs: Any) -> tuple[Any, bool]:
     """One step into the buffer; return the new observation and whether the env ended."""
     action = _act(s, obs)
     obs, rew, terminated, truncated, info = s.env.step(action)
+    if s.takeover is not None:
+        info = _with_takeover(info, s.takeover)
     data = s.callback(env=s.env, obs=obs, info=info, action=action, rew=rew,
                       terminated=terminated, truncated=truncated)
     _warn_outside(s.env.observation_space, data["observation"], "Observation")

@@ -10,6 +10,10 @@
     A joystick through pygame, an optional extra imported only when used
     (:class:`~sfm_envs.teleop.gamepad.GamepadDevice`).
 
+With a policy driving (``sfm-record --policy``), each device takes over to correct it
+(:mod:`sfm_envs.teleop.takeover`: the scripted teacher by its rules, the keyboard while a drive
+key is held, the gamepad while a button is held).
+
 Human devices need real-time pacing (:class:`RealtimePacer`, ``sfm-record --realtime``).
 """
 
@@ -21,10 +25,17 @@ import gymnasium as gym
 
 from sfm_envs.teleop.base import Device, RealtimePacer, ScriptedDevice, control_period
 from sfm_envs.teleop.keyboard import KeyboardDevice, KeyMap, KeyMapper, keymap_for
+from sfm_envs.teleop.takeover import (
+    KeyboardTakeover,
+    ScriptedTakeover,
+    Takeover,
+    make_takeover,
+)
 
 __all__ = [
     "Device", "ScriptedDevice", "KeyboardDevice", "KeyMap", "KeyMapper", "keymap_for",
     "RealtimePacer", "control_period", "make_device", "DEVICES", "HUMAN_DEVICES",
+    "Takeover", "ScriptedTakeover", "KeyboardTakeover", "make_takeover",
 ]
 
 DEVICES = ("scripted", "keyboard", "gamepad")
