@@ -15,6 +15,9 @@ commit that changes code a figure measures must re-run that benchmark (``make fi
 long command in ``docs/figures.md``), while a commit that touches other files leaves every
 result valid. The commit hash is recorded for the reader (``git show COMMIT``), not compared.
 
+The provenance itself (hashes, machine, :func:`stale`) is :mod:`sfm_toolkit.provenance`,
+which demos use too; this module adds the benchmark's own file and saves.
+
 ``add_arguments(parser)`` gives every benchmark ``--smoke`` (tiny sizes, seconds: what
 ``tests/test_benchmarks_smoke.py`` runs) and ``--results-dir`` (default ``benchmarks/results``,
 or ``$SFM_RESULTS_DIR``); a smoke run never writes to ``benchmarks/results`` unless told to.
@@ -23,19 +26,16 @@ or ``$SFM_RESULTS_DIR``); a smoke run never writes to ``benchmarks/results`` unl
 from __future__ import annotations
 
 import argparse
-import ast
-import datetime as _dt
-import hashlib
 import json
 import os
-import platform
-import subprocess
 import sys
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
+from sfm_toolkit.provenance import ROOT, file_hash, machine, relative, stale  # noqa: F401
+from sfm_toolkit.provenance import provenance as _provenance
+
 RESULTS = ROOT / "benchmarks" / "results"
 
 
@@ -58,102 +58,13 @@ def results_dir(args: argparse.Namespace | None = None) -> Path | None:
     return None if getattr(args, "smoke", False) else RESULTS
 
 
-def file_hash(path: str | os.PathLike) -> str:
-    """sha256 (16 hex digits) of a file, or of a folder's ``*.py`` files (names and bytes)."""
-    p = Path(path)
-    p = p if p.is_absolute() else ROOT / p
-    h = hashlib.sha256()
-    for f in sorted(p.rglob("*.py")) if p.is_dir() else [p]:
-        h.update(f.relative_to(p).as_posix().encode() + b"\0" if p.is_dir() else b"")
-        h.update(_code(f))
-    return h.hexdigest()[:16]
-
-
-def _code(path: Path) -> bytes:
-    """A Python file's code without comments, docstrings or layout (its AST), so that editing
-    a comment does not make a result stale; other files byte for byte."""
-    data = path.read_bytes()
-    if path.suffix != ".py":
-        return data
-    try:
-        tree = ast.parse(data)
-    except SyntaxError:
-        return data
-    for node in ast.walk(tree):
-        body = getattr(node, "body", None)
-        first = body[0] if isinstance(body, list) and body else None
-        if (isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant)
-                and isinstance(first.value.value, str)):
-            node.body = body[1:] or [ast.Pass()]
-    return ast.dump(tree).encode()
-
-
-def _git(*cmd: str) -> str:
-    try:
-        return subprocess.run(["git", *cmd], cwd=ROOT, capture_output=True, text=True,
-                              timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return ""
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
-
-
-def _blas() -> str:
-    try:
-        from threadpoolctl import threadpool_info
-
-        info = [i for i in threadpool_info() if i.get("user_api") == "blas"]
-        if info:
-            i = info[0]
-            return f"{i.get('internal_api')} {i.get('version')} ({i.get('architecture')})"
-    except Exception:  # noqa: BLE001 - optional, informative only
-        pass
-    try:
-        import numpy as np
-
-        cfg = np.show_config(mode="dicts")
-        b = cfg["Build Dependencies"]["blas"]
-        return f"{b.get('name')} {b.get('version')}"
-    except Exception:  # noqa: BLE001
-        return "unknown"
-
-
-def machine() -> dict[str, Any]:
-    import numpy as np
-
-    return {"platform": platform.platform(), "python": platform.python_version(),
-            "cpu_model": _cpu_model(), "cpus": os.cpu_count(), "numpy": np.__version__,
-            "blas": _blas()}
-
-
-def _relative(path: str | os.PathLike) -> str:
-    p = Path(path).resolve()
-    try:
-        return p.relative_to(ROOT).as_posix()
-    except ValueError:
-        return str(path)
-
-
 def provenance(depends_on: Iterable[str | os.PathLike], smoke: bool = False) -> dict[str, Any]:
-    files = {_relative(p) for p in depends_on}
-    if sys.argv and sys.argv[0].endswith(".py"):  # the benchmark itself (also under -m)
-        files.add(_relative(sys.argv[0]))
-    files = sorted(files)
-    dirty = _git("status", "--porcelain", "--", *files)
-    return {"commit": _git("rev-parse", "HEAD"),
-            "dirty": bool(dirty),  # the depended-on files differ from the commit
-            "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-            "command": " ".join([Path(sys.executable).name, *sys.argv]),
-            "smoke": bool(smoke), "machine": machine(),
-            "depends_on": {f: file_hash(f) for f in files if (ROOT / f).exists()}}
+    """:func:`sfm_toolkit.provenance.provenance` with the running benchmark itself added to
+    ``depends_on`` (also under ``python -m``)."""
+    files = list(depends_on)
+    if sys.argv and sys.argv[0].endswith(".py"):
+        files.append(sys.argv[0])
+    return _provenance(files, smoke=smoke)
 
 
 def save_result(name: str, data: Any, depends_on: Iterable[str | os.PathLike] = (),
@@ -171,7 +82,7 @@ def save_result(name: str, data: Any, depends_on: Iterable[str | os.PathLike] = 
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(doc, indent=1, default=_default) + "\n")
     tmp.replace(path)
-    print(f"result saved to {_relative(path)}")
+    print(f"result saved to {relative(path)}")
     return path
 
 
@@ -190,18 +101,6 @@ def _default(o: Any) -> Any:
 
 def load_result(name: str, folder: Path = RESULTS) -> dict[str, Any]:
     return json.loads((folder / f"{name}.json").read_text())
-
-
-def stale(result: dict[str, Any]) -> list[str]:
-    """The depended-on files whose current content differs from what the result was made
-    with (missing files count as changed); empty: the result is current."""
-    deps = result.get("provenance", {}).get("depends_on", {})
-    out = []
-    for f, h in deps.items():
-        p = ROOT / f
-        if not p.exists() or file_hash(p) != h:
-            out.append(f)
-    return out
 
 
 def require(module: str, extra: str, what: str) -> None:

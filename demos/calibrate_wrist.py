@@ -45,6 +45,7 @@ from calibration.metrics import (
 )
 from calibration.model import jsonable
 from demos.wrist_report import print_summary, save_plots
+from sfm_toolkit.provenance import provenance
 from sfm_toolkit.wrist_protocol import (
     MOMENT_ARMS,
     G,
@@ -58,6 +59,11 @@ from sfm_toolkit.wrist_protocol import (
     wave_default,
     wrenches,
 )
+
+#: the code report.json's figures (the README's Table 1, waving speed) come from (its provenance)
+DEPENDS_ON = ["calibration", "demos/calibrate_wrist.py", "sfm_toolkit/wrist_protocol.py",
+              "sfm_envs/envs/puma_wrist.py", "sfm_envs/sensors.py", "sfm_envs/robots",
+              "sfm_envs/sim.py"]
 
 SMOOTH_WINDOW = 25  # samples (0.5 s at 50 Hz) averaged for the Table-1 "acc"
 
@@ -188,6 +194,7 @@ def run(cfg: Config, out: Path, quick: bool = False) -> dict[str, Any]:
         "sfm_diagnostics": jsonable(sfm.diagnostics_),
         "files": {"calibration": str(cal_path), "plots": [str(p) for p in plots]},
         "seconds": time.perf_counter() - t_start,
+        "provenance": provenance(DEPENDS_ON),
     })
     (out / "report.json").write_text(json.dumps(jsonable(report), indent=2) + "\n")
     print_summary(report, cfg.validation_loads)
