@@ -8,9 +8,15 @@ arguments over them and formats their reports.
 * :mod:`sfm_toolkit.calibrate`: wrist calibration from recorded datasets (``sfm-calibrate``);
 * :mod:`sfm_toolkit.stream_calibration`: the same, streamed through ``partial_fit``
   (``sfm-calibrate --stream``);
-* :mod:`sfm_toolkit.skills` and :mod:`sfm_toolkit.puma_skills`: primitives from recorded PUMA
-  demonstrations, their recognition, replay and transformation (``sfm-skills``);
-* :mod:`sfm_toolkit.wander_skills`: the wandering skill scored in seeded arenas.
+* :mod:`sfm_toolkit.wrist_protocol`: the wrist calibration protocol (waves at several moment
+  arms, static holds, the references a robot gives them) the demos record;
+* :mod:`sfm_toolkit.skills`: primitives from recorded demonstrations of any environment, their
+  recognition, replay and transformation (``sfm-skills``), with each environment's defaults;
+* one module per environment's skills, found from the dataset's environment id
+  (``sfm_toolkit/<name>_skills.py``: defaults, ground truth, scoring):
+  :mod:`sfm_toolkit.puma_skills`, :mod:`sfm_toolkit.wander_skills` (scored in seeded arenas),
+  :mod:`sfm_toolkit.finger_skills`;
+* :mod:`sfm_toolkit.provenance`: what a saved result records of the code and machine that made it.
 
 Only the calibration entry points are imported here; import the skills modules by name (they
 load the environments).
