@@ -29,6 +29,7 @@ BENCHMARKS = [
     ("wander_ppo", [], "stable_baselines3"),
     ("wander_ppo", ["--throughput", "20"], "stable_baselines3"),
     ("wander_skill", ["--quiet"], None),
+    ("wander_styles", [], None),
     ("gui_frame_rate", [], "Xvfb"),
 ]
 
