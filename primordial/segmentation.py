@@ -64,6 +64,28 @@ def default_window(d_f: int) -> int:
     return max(3 * (d_f + 1), 20)
 
 
+COV_RELATIVE_FLOOR = 1e-12
+
+
+def _floored(cov: np.ndarray) -> np.ndarray:
+    """``Σ (d_a, d_a)`` with its eigenvalues at least ``max(COV_FLOOR, 1e-12 λ_max)``.
+
+    ``W G Wᵀ / n`` is PSD in exact arithmetic; with huge TLS gains (features of tiny spread, e.g.
+    hinges rarely active) cancellation can leave it indefinite, or so ill-conditioned that
+    whether its Cholesky factorisation succeeds depends on the BLAS kernel's rounding. Flooring
+    the spectrum relative to the largest eigenvalue keeps every model a proper Gaussian with a
+    condition number of at most 1e12, on every kernel (such a model costs so much that the DP
+    never picks it, but it must stay defined). A covariance already above half the floor is
+    returned unchanged.
+    """
+    sym = 0.5 * (cov + cov.T)
+    w, V = np.linalg.eigh(sym)
+    floor = max(COV_FLOOR, COV_RELATIVE_FLOOR * float(np.abs(w).max()))
+    if w.min() >= 0.5 * floor:
+        return cov
+    return (V * np.maximum(w, floor)) @ V.T
+
+
 class Model:
     """One linear model in scaled units: ``W̃ (d_a, p+1)``, ``Σ (d_a, d_a)``, step count ``n``."""
 
@@ -75,21 +97,11 @@ class Model:
         tls = tls_from_moments(mean, 0.5 * (scatter + scatter.T), d_f, rank)
         d_a = p - d_f
         self.W = np.concatenate([-tls["K"], np.eye(d_a), -tls["b"][:, None]], axis=1)
-        self.cov = self.W @ gram @ self.W.T / n + COV_FLOOR * np.eye(d_a)
+        self.cov = _floored(self.W @ gram @ self.W.T / n + COV_FLOOR * np.eye(d_a))
         self.n = float(n)
         self.gram = gram
         self.rank = tls["rank"]
-        try:
-            self.chol = np.linalg.cholesky(self.cov)
-        except np.linalg.LinAlgError:
-            # W G Wᵀ is PSD in exact arithmetic; with huge TLS gains (features of tiny spread,
-            # e.g. hinges rarely active) cancellation can leave it indefinite: project it back,
-            # flooring the eigenvalues relative to the largest (such a model costs so much that
-            # the DP never picks it, but it must stay defined)
-            w, V = np.linalg.eigh(0.5 * (self.cov + self.cov.T))
-            w = np.maximum(w, max(COV_FLOOR, 1e-12 * float(np.abs(w).max())))
-            self.cov = (V * w) @ V.T
-            self.chol = np.linalg.cholesky(self.cov)
+        self.chol = np.linalg.cholesky(self.cov)
         self.logdet = 2.0 * float(np.sum(np.log(np.diag(self.chol))))
 
     def quad(self) -> np.ndarray:

@@ -310,13 +310,17 @@ def test_segment_model_of_an_indefinite_residual_gram_is_projected_back():
 
 
 def test_segment_model_of_the_captured_wander_gram_stays_defined():
-    """The Gram captured from that crash (5-min demonstration, seed 500): on kernels whose
-    rounding leaves it indefinite it takes the projection, elsewhere the plain Cholesky; either
-    way the model is a proper Gaussian (the crash was a LinAlgError here)."""
+    """The Gram captured from that crash (5-min demonstration, seed 500). Its TLS is so ill-posed
+    that the gains depend on the BLAS kernel (largest |W| 3 on Sandybridge, 6e10 on Haswell,
+    6e18 on Prescott, 3e26 on SkylakeX), and so does whether ``W G Wᵀ`` comes out indefinite or
+    merely beyond double precision's resolution. On every kernel the model is a proper Gaussian
+    whose covariance has a condition number of at most ~1e12 (the crash was a LinAlgError)."""
     from pathlib import Path
 
-    from primordial.segmentation import Model
+    from primordial.segmentation import COV_RELATIVE_FLOOR, Model
 
     data = np.load(Path(__file__).parent / "data" / "indefinite_gram.npz")
     m = Model(data["gram"], int(data["d_f"]))
-    assert np.all(np.linalg.eigvalsh(m.cov) > 0) and np.isfinite(m.logdet)
+    w = np.linalg.eigvalsh(m.cov)  # resolvable: κ ≤ 1e12 is far below 1 / ε
+    assert np.all(w > 0) and w[0] >= 0.5 * COV_RELATIVE_FLOOR * w[-1]
+    assert np.isfinite(m.logdet)
