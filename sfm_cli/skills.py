@@ -7,7 +7,7 @@
                [--overwrite] [--data-path DIR]
                [--fit tls|ls] [--ridge LAMBDA] [--rank R|full] [--gate-keys K1,trace:K2,...]
                [--hinges KEY:K1,K2,...[;KEY:...]] [--traces KEY:T1,T2,...[;KEY:...]]
-               [--action-envelope Q]
+               [--action-envelope Q] [--correction-steps operator|approved|all]
     sfm-skills recognize DATASET_ID skills.json [--data-path DIR]
     sfm-skills replay ENV_ID skills.json [--episodes N] [--seed S] [--render human|rgb_array]
                [--video out.gif] [--env-kwargs JSON]
@@ -152,6 +152,11 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--action-envelope", type=float, default=None, metavar="Q",
                     help="act within the Q..1-Q quantiles of each primitive's demonstrated "
                          "actions along their principal axes, e.g. 0.01 (default: no bound)")
+    ex.add_argument("--correction-steps", choices=("operator", "approved", "all"),
+                    default="operator",
+                    help="of a corrections dataset (sfm-record --policy: actor flags), the "
+                         "steps that count: the operator's (default), those plus the policy's "
+                         "it let pass, or all (sfm_toolkit.corrections)")
     rec = sub.add_parser("recognize", help="segment a dataset with a library")
     rec.add_argument("dataset", metavar="DATASET_ID")
     rec.add_argument("library", type=Path, metavar="SKILLS_JSON")
@@ -225,7 +230,7 @@ def _extract(args: argparse.Namespace) -> None:
     fit = args.fit or (defaults.extractor.get("fit") if defaults else None) or "tls"
     result = extract(args.datasets, obs_keys=keys, lags=args.lags, use_labels=args.use_labels,
                      data_path=args.data_path, defaults=defaults or False,
-                     **_extract_options(args, fit))
+                     correction_steps=args.correction_steps, **_extract_options(args, fit))
     print(result.summary())
     try:
         result.library.save(out)

@@ -387,6 +387,7 @@ def extract(
     use_labels: bool | None = None,
     data_path: str | os.PathLike | None = None,
     defaults: bool | SkillDefaults = True,
+    correction_steps: str = "operator",
     **extractor_kwargs: Any,
 ) -> ExtractionResult:
     """Primitives from recorded datasets, in one call.
@@ -405,8 +406,13 @@ def extract(
     way: ``fit="tls"|"ls"``, ``ridge``, ``hinges={key: knots}``, ``traces={key: taus}`` (a key
     outside ``obs_keys`` is loaded too, for gate-only traces), ``rank``, ``gate_keys``
     (``"trace:KEY"`` for a key's traces), ``action_envelope``.
+
+    A dataset recorded with a policy that an operator took over (``sfm-record --policy``: actor
+    flags) counts only with the steps ``correction_steps`` keeps (:mod:`sfm_toolkit.corrections`:
+    ``"operator"``, ``"approved"`` or ``"all"``).
     """
     from primordial import FeatureMap, SkillExtractor
+    from sfm_toolkit.corrections import apply_corrections
 
     d, settings, extractor_kwargs, overridden = _resolve(
         dataset_ids, data_path, defaults,
@@ -420,6 +426,8 @@ def extract(
     except SkillsError:
         _check_traced(dataset_ids, extra, data_path)
         raise
+    seqs, corrected = apply_corrections(seqs, data_path, correction_steps,
+                                        use_labels=bool(use_labels))
     table: dict[int, float] = {}
     if isinstance(lags, str):
         if lags != "auto":
@@ -447,6 +455,9 @@ def extract(
         "defaults": None if d is None else {"env_id": d.env_id, "task": d.task,
                                             "source": d.source, "options": list(d.cli_args())},
         "overridden": overridden}
+    if corrected:
+        lib.metadata["extraction"]["corrections"] = {"datasets": corrected,
+                                                     "steps": correction_steps}
     return ExtractionResult(lib, ext, seqs, max(lag_list), table, bool(use_labels), d,
                             tuple(overridden))
 
