@@ -63,7 +63,8 @@ def test_save_load_round_trip(loads, tmp_path) -> None:
     assert back.metadata["method"] == "shape_from_motion"
     data = json.loads(path.read_text(encoding="utf-8"))
     assert data["format"] == FORMAT
-    assert data["version"] == VERSION == 1
+    assert data["version"] == VERSION == 2 and data["degree"] == 1
+    assert "quadratic" not in data and "offset" not in data
     assert np.shape(data["matrix"]) == (3, 8) and np.shape(data["bias"]) == (8,)
     assert not list(tmp_path.glob("**/*.tmp"))  # no leftover temporary file
 
