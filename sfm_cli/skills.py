@@ -29,6 +29,10 @@ constants (steps; a key outside ``--obs-keys`` is traced for the gate only); bot
 within the 1-99 % quantiles of its demonstrated ones along their principal axes. It prints
 the feature map, the fit and the primitives (rank = excited sensor directions, steps,
 residual) and writes the library JSON.
+A dataset recorded with ``sfm-record --policy`` (an operator taking over from a policy: actor
+flags) is a corrections dataset: only its steps that ``--correction-steps`` keeps count
+(``operator``, the default; ``approved``; ``all``: :mod:`sfm_toolkit.corrections`), so
+``sfm-skills extract DEMO CORRECTIONS... -o skills.json`` learns from both.
 ``recognize`` segments every episode of a dataset and compares with the recorded labels.
 ``replay`` runs the library's gate policy on random starts of an environment (by default with
 the settings the datasets were recorded with, e.g. the task) and prints the success rate (on
