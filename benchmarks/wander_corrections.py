@@ -327,6 +327,17 @@ def report(data: dict[str, Any]) -> None:
                      f"not reached in {curve['curve'][-1]['steps']} steps"))
 
 
+def _saved_teacher(path: Path, arenas: list[int], minutes: float) -> dict[str, Any]:
+    """The teacher's scores in a saved ``benchmarks/wander_skill.py`` result, checked to be
+    of the same arenas and episode length."""
+    saved = json.loads(path.read_text())
+    saved = saved.get("data", saved)
+    if saved.get("arenas") != arenas or saved.get("minutes") != minutes:
+        raise SystemExit(f"{path}: the teacher was scored on arenas {saved.get('arenas')} x "
+                         f"{saved.get('minutes')} min, not {arenas} x {minutes}")
+    return {**saved["methods"]["teacher"], "from": str(path)}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--styles", default="0-9", help="style seeds, e.g. 0-9 or 3,5")
@@ -346,6 +357,9 @@ def main() -> None:
     p.add_argument("--work-dir", type=Path, default=Path("out/wander_corrections"))
     p.add_argument("--data-path", type=Path, default=None)
     p.add_argument("--ppo-curve", type=Path, default=Path("benchmarks/results/wander_ppo.json"))
+    p.add_argument("--teacher-result", type=Path, default=None,
+                   help="take the teacher's scores from this benchmarks/wander_skill.py result "
+                        "(same arenas and minutes) instead of running it again")
     p.add_argument("--print", action="store_true", help="print the saved result again")
     add_arguments(p)
     a = p.parse_args()
@@ -360,7 +374,7 @@ def main() -> None:
     for part in a.styles.split(","):
         lo, _, hi = part.partition("-")
         styles += list(range(int(lo), int(hi or lo) + 1))
-    arenas = VALIDATION if a.compare_steps else list(range(a.arenas))
+    arenas = VALIDATION[:a.arenas] if a.compare_steps else list(range(a.arenas))
     steps = int(round(a.minutes * 60 / 0.05))
     data_path = a.data_path or Path(tempfile.mkdtemp(prefix="wander_corrections"))
     curve = None
@@ -370,7 +384,8 @@ def main() -> None:
     cap = Capture.start()
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
-    teacher = teacher_job({"arenas": arenas, "steps": steps})
+    teacher = _saved_teacher(a.teacher_result, arenas, a.minutes) if a.teacher_result \
+        else teacher_job({"arenas": arenas, "steps": steps})
     base = {"arenas": arenas, "steps": steps, "data_path": str(data_path),
             "demo_steps": a.demo_steps, "rounds": a.rounds, "episodes": a.episodes,
             "session_steps": int(round(a.session_minutes * 60 / 0.05)),
