@@ -19,6 +19,10 @@ __all__ = [
     "KnownLoadsFileError",
     "TrialSetupError",
     "WeakRankGapWarning",
+    "ResponseModelError",
+    "NonlinearResponseError",
+    "SensorDriftError",
+    "NonlinearResponseWarning",
 ]
 
 
@@ -64,6 +68,22 @@ class KnownLoadsFileError(CalibrationError):
 
 class TrialSetupError(CalibrationError):
     """The recorded trials do not fit the fit asked of them (arms, masses, references, gauges)."""
+
+
+class ResponseModelError(CalibrationError):
+    """The readings hold more than a linear response to the load (the experiment may be fine)."""
+
+
+class NonlinearResponseError(ResponseModelError):
+    """The sensor's response is not linear in the load, beyond what the fit may absorb."""
+
+
+class SensorDriftError(ResponseModelError):
+    """The sensor drifted during the run: its readings move with time, not only with the load."""
+
+
+class NonlinearResponseWarning(UserWarning):
+    """The sensor's response is measurably nonlinear: a linear calibration carries its error."""
 
 
 class WeakRankGapWarning(UserWarning):

@@ -18,6 +18,7 @@ with different moment arms ``r_k`` and recovers the full shape from the squashed
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from typing import Literal
 
@@ -30,9 +31,17 @@ from calibration.exceptions import (
     CalibrationError,
     DegenerateKnownLoadsError,
     InsufficientExcitationError,
+    NonlinearResponseError,
+    NonlinearResponseWarning,
     RankDeficiencyError,
 )
 from calibration.model import Calibration, default_axes, default_units
+from calibration.nonlinearity import (
+    NONLINEAR_WARN,
+    ExcessDiagnosis,
+    diagnose_excess,
+    excess_message,
+)
 from calibration.orientation import Alignment, procrustes_align
 from calibration.streaming import MomentStatistics
 from calibration.subspace import LoadSubspace
@@ -47,6 +56,11 @@ AUTO_ML_MAX_SAMPLES = 200_000
 
 #: Magnitude residuals and direction coverage are computed on at most this many samples.
 DIAGNOSTIC_SAMPLES = 50_000
+
+#: Default ``max_nonlinearity``: past a nonlinear share of 5 % of the load signal the linear
+#: fit is refused (its error is then at least 5 % of the load; measured on the simulated sensor
+#: about 2.3 times the share, ``benchmarks/nonlinear_sensor.py``).
+MAX_NONLINEARITY = 0.05
 
 
 def cross_matrix(r: np.ndarray) -> np.ndarray:
@@ -90,6 +104,12 @@ class ShapeFromMotionCalibrator:
         below which the loads are considered confined to a plane or a small cone (the whole
         sphere gives 1/3, a hemisphere 1/12, a 45° cone 0.006).
     max_iter: iteration limit of the refinement.
+    max_nonlinearity: the fit measures the nonlinear share ``ρ`` of the response (the rms of
+        the readings outside the load subspace above the noise measured on the data, relative
+        to the load signal; :mod:`calibration.nonlinearity`); a linear calibration's relative
+        error is at least ``ρ``. It warns (:class:`NonlinearResponseWarning`) from
+        ``NONLINEAR_WARN`` (0.1 %) and refuses (:class:`NonlinearResponseError`) above this
+        (default 5 %; ``None`` never refuses). See ``docs/design.md``, "Nonlinear sensors".
     half_life: :meth:`partial_fit` only: forgetting half-life, in samples (or in seconds when
         ``sample_period`` is given); ``None`` (default) weighs all samples equally.
     sample_period: seconds per sample, when ``half_life`` is in seconds.
@@ -123,6 +143,7 @@ class ShapeFromMotionCalibrator:
         min_gap: float = 5.0,
         min_coverage: float = 0.01,
         max_iter: int = 50,
+        max_nonlinearity: float | None = MAX_NONLINEARITY,
         force_unit: str = "N",
         half_life: float | None = None,
         sample_period: float | None = None,
@@ -137,6 +158,7 @@ class ShapeFromMotionCalibrator:
         self.min_gap = min_gap
         self.min_coverage = min_coverage
         self.max_iter = max_iter
+        self.max_nonlinearity = max_nonlinearity
         self.force_unit = force_unit
         self.half_life = half_life
         self.sample_period = sample_period
@@ -150,6 +172,12 @@ class ShapeFromMotionCalibrator:
         if self.refine not in ("auto", "none", "radial", "orthogonal"):
             raise CalibrationError(
                 f"refine={self.refine!r}; use 'auto', 'orthogonal', 'radial' or 'none'."
+            )
+        limit = self.max_nonlinearity
+        if limit is not None and not (isinstance(limit, int | float) and limit > 0):
+            raise CalibrationError(
+                f"max_nonlinearity={limit!r}; give a share > 0 (default {MAX_NONLINEARITY}) or "
+                "None to never refuse."
             )
 
     def _fit_unit_frame(self, Z: np.ndarray, magnitudes: np.ndarray | None = None
@@ -232,6 +260,10 @@ class ShapeFromMotionCalibrator:
             "direction_coverage": coverage,
             "mean_direction_length": float(np.linalg.norm(directions.mean(axis=0))),
         }
+        excess = diagnose_excess(Z, d, channel_scale=self.channel_scale)
+        diag["excess"] = excess.as_dict()
+        diag["nonlinear_share"] = (excess.nonlinear_share if excess.cause == "nonlinear"
+                                   else 0.0)
         if coverage < self.min_coverage:
             raise InsufficientExcitationError(
                 f"the recovered load directions cover too little of the sphere (smallest "
@@ -240,7 +272,28 @@ class ShapeFromMotionCalibrator:
                 "a small cone, so the shape is not identifiable. Wave the proof mass through "
                 "all orientations."
             )
+        self._check_nonlinearity(excess, d)
         return C, z0, diag
+
+    def _check_nonlinearity(self, excess: ExcessDiagnosis, d: int) -> None:
+        """Warn from ``NONLINEAR_WARN``, refuse above ``max_nonlinearity``: the response is
+        measurably not linear (:mod:`calibration.nonlinearity`)."""
+        if excess.cause != "nonlinear" or excess.nonlinear_share < NONLINEAR_WARN:
+            return
+        share = excess.nonlinear_share
+        limit = self.max_nonlinearity
+        if limit is not None and share > limit:
+            raise NonlinearResponseError(excess_message(
+                excess, d, f"the nonlinear share {share:.2%} exceeds max_nonlinearity={limit}"))
+        warnings.warn(
+            f"the sensor's response is not linear in the load: {excess.figures()}. The "
+            f"nonlinear share is {share:.2%} of the load signal, so this linear calibration's "
+            f"error is at least {share:.2%} of the load (about 2.3 times that was measured on "
+            "the simulated sensor, benchmarks/nonlinear_sensor.py). With reference loads, "
+            "LeastSquaresCalibrator(degree=2) removes it; see docs/design.md, 'Nonlinear "
+            "sensors'.",
+            NonlinearResponseWarning, stacklevel=4,
+        )
 
     def _calibration(self, C: np.ndarray, z0: np.ndarray, frame: str, units: str,
                      planar_torque: bool = False, extra: dict | None = None) -> Calibration:

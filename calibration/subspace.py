@@ -17,8 +17,15 @@ import warnings
 
 import numpy as np
 
-from calibration.exceptions import InsufficientExcitationError, RankDeficiencyError
+from calibration.exceptions import (
+    InsufficientExcitationError,
+    NonlinearResponseError,
+    RankDeficiencyError,
+    ResponseModelError,
+    SensorDriftError,
+)
 from calibration.factorization import Factorization, factorize
+from calibration.nonlinearity import diagnose_excess, excess_message
 
 __all__ = ["LoadSubspace"]
 
@@ -53,12 +60,7 @@ class LoadSubspace:
             ) from exc
         sv = self.fac.singular_values
         if self.fac.gap < min_gap:
-            raise InsufficientExcitationError(
-                f"{who}singular value {d} ({sv[d - 1]:.4g}) is not separated from the noise "
-                f"({sv[d] if sv.size > d else 0:.4g}; gap {self.fac.gap:.3g} < min_gap="
-                f"{min_gap}): the loads are confined to {'a line' if d == 2 else 'a plane'} or "
-                "are too small for the noise. Apply them in all directions."
-            )
+            self._refuse_gap(Z, d, channel_scale, min_gap, who)
         self.sigma = sv[:d]
         self.to_x = np.sqrt(n) / self.sigma
         # motion = U √σ, computed as a transposed (d, n) array: x keeps its columns contiguous
@@ -68,6 +70,26 @@ class LoadSubspace:
         self.relative_noise = self.noise_std / float(np.sqrt(np.sum(self.sigma**2) / n))
         self._scale = self.fac.channel_scale
         self._mean = self.fac.mean if bias else np.zeros(p)  # in scaled channel units
+
+    def _refuse_gap(self, Z: np.ndarray, d: int, channel_scale: np.ndarray | None,
+                    min_gap: float, who: str) -> None:
+        """The gap failed: thin excitation when the discarded directions hold noise only (the
+        noise measured on the data, :func:`~calibration.nonlinearity.diagnose_excess`), else a
+        nonlinear response, a drift or an unexplained signal, each with its figures."""
+        sv = self.fac.singular_values
+        diag = diagnose_excess(Z, d, channel_scale=channel_scale) if sv.size > d else None
+        if diag is None or diag.cause == "noise":
+            raise InsufficientExcitationError(
+                f"{who}singular value {d} ({sv[d - 1]:.4g}) is not separated from the noise "
+                f"({sv[d] if sv.size > d else 0:.4g}; gap {self.fac.gap:.3g} < min_gap="
+                f"{min_gap}): the loads are confined to {'a line' if d == 2 else 'a plane'} or "
+                "are too small for the noise. Apply them in all directions."
+            )
+        what = (f"{who}singular value {d} ({sv[d - 1]:.4g}) is not separated from singular "
+                f"value {d + 1} ({sv[d]:.4g}; gap {self.fac.gap:.3g} < min_gap={min_gap})")
+        error = {"nonlinear": NonlinearResponseError, "drift": SensorDriftError}.get(
+            diag.cause, ResponseModelError)
+        raise error(excess_message(diag, d, what))
 
     def coords(self, Z: np.ndarray) -> np.ndarray:
         """Whitened coordinates ``x (k, d)`` of readings ``Z (k, p)``."""
