@@ -30,6 +30,7 @@ BENCHMARKS = [
     ("wander_ppo", ["--throughput", "20"], "stable_baselines3"),
     ("wander_skill", ["--quiet"], None),
     ("wander_styles", [], None),
+    ("wander_corrections", [], None),
     ("gui_frame_rate", [], "Xvfb"),
 ]
 
