@@ -69,6 +69,8 @@ def test_gram_and_svd_methods_agree_on_noisy_data() -> None:
     fg = factorize(Z, 3, method="gram")
     fs = factorize(Z, 3, method="svd")
     s0 = fs.singular_values[0]
+    # The Gram path squares the conditioning: |δs_k| ≲ ε s₀² / s_k (≤ 1e-13 s₀ here) and the gap
+    # s₂/s₃ loses ε (s₀/s₃)² = 3e-11 relatively; the bounds below leave a factor of 100 or more.
     np.testing.assert_allclose(fg.singular_values, fs.singular_values, rtol=0, atol=1e-9 * s0)
     np.testing.assert_allclose(fg.gap, fs.gap, rtol=1e-8)
     np.testing.assert_allclose(fg.reconstruct(), fs.reconstruct(), atol=1e-9 * np.abs(Z).max())
