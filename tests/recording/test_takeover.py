@@ -12,7 +12,8 @@ policy of ``sfm-skills extract`` is tested in ``tests/test_corrections.py``. Wha
   handback only after the teacher has been clear for ``clear_steps`` steps;
 * ``sfm-replay`` reproduces the episodes exactly;
 * the keyboard takes over exactly on the steps a drive key is held (events injected through
-  the device's ``events`` hook, the PyBullet format), the policy drives the others;
+  the device's ``events`` hook, the PyBullet format), the policy drives the others; the
+  gamepad likewise while its button is held (its pygame polling scripted: no joystick here);
 * a SIGKILL mid-episode keeps the completed episodes (with their actor flags) recoverable.
 """
 
@@ -34,12 +35,14 @@ from sfm_envs.operators import make_naive_controller, make_operator
 from sfm_envs.recording import load_dataset, record, recover
 from sfm_envs.recording.journal import staging_root
 from sfm_envs.teleop import ScriptedDevice
+from sfm_envs.teleop.gamepad import GamepadMapper, layout_for
 from sfm_envs.teleop.keyboard import B3G_UP_ARROW, KEY_IS_DOWN, KEY_WAS_TRIGGERED
 from sfm_envs.teleop.takeover import (
     ACTOR_KEY,
     OPERATOR,
     POLICY,
     POLICY_ACTION_KEY,
+    GamepadTakeover,
     KeyboardTakeover,
     ScriptedTakeover,
 )
@@ -218,3 +221,45 @@ def test_sigkill_mid_episode_keeps_completed_takeover_episodes(tmp_path):
                           "--no-progress", "--no-state-restore"], capture_output=True,
                          text=True, timeout=600)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+class _PadScript:
+    """The gamepad's pygame polling replaced by a script of stick and button states (no
+    joystick here); the layout and the stick-to-action mapping are the real ones."""
+
+    def __init__(self, env, script) -> None:
+        self.layout = layout_for(env)
+        self.mapper = GamepadMapper(self.layout, env.action_space.low, env.action_space.high)
+        self.script, self.t = script, 0
+
+    def action(self, obs):
+        axes, buttons = self.script(self.t)
+        self.t += 1
+        return self.mapper.update(axes, buttons)
+
+
+def test_gamepad_takes_over_while_its_button_is_held(tmp_path):
+    held = range(20, 45)
+
+    def script(t):  # left stick pushed up all along; button 1 held on the held steps
+        return [0.0, -1.0, 0.0, 0.0], [0, int(t in held)]
+
+    devices: list[GamepadTakeover] = []
+
+    def make(env):
+        devices.append(GamepadTakeover(env, make_naive_controller(env),
+                                       device=_PadScript(env, script)))
+        return devices[-1]
+
+    record(WANDER, "test/wander/pad-v0", device=make, policy=make_naive_controller, seed=1,
+           max_episode_steps=60, data_path=tmp_path, progress=False)
+    _, ep = _episode(tmp_path, "test/wander/pad-v0")
+    steps = _text(ep.infos[ACTOR_KEY])[1:]
+    np.testing.assert_array_equal(steps, np.where(np.isin(np.arange(60), list(held)),
+                                                  OPERATOR, POLICY))
+    assert devices[0].takeovers == 1
+    # the stick up: forward at 0.6 on both wheels (gain 0.6, full deflection past the dead zone)
+    np.testing.assert_allclose(ep.actions[steps == OPERATOR], 0.6, rtol=1e-6)
+    with pytest.raises(ValueError, match="ends the episode"):
+        GamepadTakeover(gym.make(WANDER), make_naive_controller, device=_PadScript(
+            gym.make(WANDER), script), button=0)
