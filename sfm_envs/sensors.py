@@ -8,12 +8,25 @@ counts ``z (p,)`` the way a real multi-axis force/torque sensor does:
 * ``S (6, p)`` is the hidden *shape* (counts per N in its first three rows, counts per N·m in the
   last three), ``z0 (p,)`` the bias (offset) in counts;
 * ``q (p,)`` a slight per-gauge quadratic nonlinearity (relative error ``q`` at full scale);
+  a square of each gauge's own strain, it cannot produce the cross terms of real flexures;
 * ``noise`` is Gaussian with standard deviation ``noise_std`` counts per gauge;
 * ``ADC`` rounds to whole counts and saturates at ``±adc_limit``.
 
 Every hidden parameter is drawn once from ``seed`` and fixed for the life of the sensor, as a
 physical sensor does not change between episodes. The true calibration is exposed for *evaluation
 only* (:attr:`true_shape`, :attr:`true_bias`, :attr:`true_calibration_matrix`).
+
+Cross terms (``cross_terms``, default 0: off, readings bit-identical to a sensor without it):
+a 3-D printed flexure bends, so each gauge sees products of load components (measured on a
+public 3-D printed 8-gauge sensor: least squares linear in the counts leaves 12-18 % of the load,
+with all 45 monomials of degree <= 2 of the counts 1-3 %, with the squares alone 8-12 %; a
+commercial strain-gauge sensor stays well under 1 % at full scale). ``cross_terms = κ`` adds
+
+    z_j += κ full_scale_counts ŵᵀ K_j ŵ,     ŵ = w / (force_range, ..., torque_range, ...)
+
+with ``K_j (6, 6)`` symmetric, drawn once from the seed (a stream of its own) and scaled to
+spectral norm 1: the error is at most ``κ`` of full scale at a full-scale load, in every
+direction, and mixes the load components (and so the gauges' counts).
 
 Drift (``drift``, default off): real strain-gauge sensors drift with temperature, creep and
 overload. With a :class:`SensorDrift` the bias and the per-gauge gains change with the sensor's
@@ -107,6 +120,9 @@ class StrainGaugeSensor:
         Gaussian gauge noise, counts (one standard deviation). 0 gives a noise-free sensor.
     nonlinearity:
         Largest relative quadratic error at full scale (e.g. 0.005 = 0.5 %); 0 is linear.
+    cross_terms:
+        Largest relative error at full scale of a quadratic form of the load per gauge, cross
+        terms included (module docstring); 0 (default) is off.
     bias_range:
         Biases are drawn uniformly from ``±bias_range`` counts.
     adc_limit:
@@ -128,6 +144,7 @@ class StrainGaugeSensor:
     full_scale_counts: float = 10000.0
     noise_std: float = 2.0
     nonlinearity: float = 0.0
+    cross_terms: float = 0.0
     bias_range: float = 2000.0
     adc_limit: float = 32767.0
     quantize: bool = True
@@ -145,6 +162,9 @@ class StrainGaugeSensor:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be positive and finite.")
         if self.noise_std < 0 or self.nonlinearity < 0 or self.bias_range < 0:
             raise ValueError("noise_std, nonlinearity and bias_range must be >= 0.")
+        if not (np.isfinite(self.cross_terms) and self.cross_terms >= 0):
+            raise ValueError(f"cross_terms={self.cross_terms!r} must be a finite number >= 0 "
+                             "(a fraction of full scale, e.g. 0.1).")
         p = int(self.n_gauges)
         draw = np.random.default_rng(np.random.SeedSequence([int(self.seed), 0x5F3]))
         # Unit-free layout: each gauge responds to a random mix of the six load axes.
@@ -159,6 +179,16 @@ class StrainGaugeSensor:
         self._bias = draw.uniform(-self.bias_range, self.bias_range, size=p)
         self._quadratic = self.nonlinearity * draw.uniform(-1.0, 1.0, size=p)
         self._quadratic_per_count = self._quadratic / self.full_scale_counts
+        self._cross = None
+        if self.cross_terms > 0:  # a stream of its own: every other draw stays as it was
+            cdraw = np.random.default_rng(np.random.SeedSequence([int(self.seed), 0xC2055]))
+            A = cdraw.normal(size=(p, 6, 6))
+            K = A + A.transpose(0, 2, 1)
+            K /= np.abs(np.linalg.eigvalsh(K)).max(axis=1)[:, None, None]
+            unit = np.array([self.force_range] * 3 + [self.torque_range] * 3)
+            # z_j += κ FS ŵᵀ K_j ŵ with ŵ = w / unit: K_j in counts per (N, N·m)²
+            self._cross = (self.cross_terms * self.full_scale_counts * K
+                           / np.outer(unit, unit)[None])
         self._rng = np.random.default_rng(np.random.SeedSequence([int(self.seed), 0x0015E]))
         self._drift = SensorDrift.coerce(self.drift)
         self.time = 0.0  # s on the sensor's own clock (advanced only when it drifts)
@@ -221,6 +251,13 @@ class StrainGaugeSensor:
         """Per-gauge relative quadratic error at full scale, ``q (p,)``."""
         return self._quadratic.copy()
 
+    @property
+    def cross_term_forms(self) -> np.ndarray:
+        """``(p, 6, 6)``: gauge ``j`` adds ``wᵀ K_j w`` counts (``w`` in N and N·m); zeros when
+        ``cross_terms`` is 0."""
+        p = int(self.n_gauges)
+        return np.zeros((p, 6, 6)) if self._cross is None else self._cross.copy()
+
     # -- the sensor ------------------------------------------------------------------------
     def noise_free(self, wrench: np.ndarray) -> np.ndarray:
         """Continuous gauge readings without noise, quantization or saturation.
@@ -234,6 +271,8 @@ class StrainGaugeSensor:
         z *= self._quadratic_per_count
         z += strain
         z += self._bias
+        if self._cross is not None:
+            z += np.einsum("...i,jik,...k->...j", w, self._cross, w)
         return z
 
     def measure(self, wrench: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:

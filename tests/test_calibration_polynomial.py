@@ -192,3 +192,65 @@ def test_calibration_checks_the_quadratic_shapes() -> None:
         Calibration(np.zeros((3, 8)), np.zeros(8), quadratic_=np.zeros((3, 35)))
     with pytest.raises(CalibrationError, match="offset_ is given without quadratic_"):
         Calibration(np.zeros((3, 8)), np.zeros(8), offset_=np.zeros(3))
+
+
+# -- the sensor model's cross terms (sfm_envs.sensors.StrainGaugeSensor(cross_terms=...)) ----
+def test_cross_terms_off_by_default_and_on_their_own_stream() -> None:
+    rng = np.random.default_rng(7)
+    W = wrenches(rng, 200)
+    plain = StrainGaugeSensor(seed=3, nonlinearity=0.02)
+    assert plain.cross_terms == 0.0 and not np.any(plain.cross_term_forms)
+    np.testing.assert_array_equal(StrainGaugeSensor(seed=3, nonlinearity=0.02,
+                                                    cross_terms=0.0).measure(W), plain.measure(W))
+    crossed = StrainGaugeSensor(seed=3, nonlinearity=0.02, cross_terms=0.2)
+    # every other hidden draw is that of the plain sensor: the cross terms add on top
+    np.testing.assert_array_equal(crossed.true_shape, plain.true_shape)
+    np.testing.assert_array_equal(crossed.true_bias, plain.true_bias)
+    np.testing.assert_array_equal(crossed.quadratic_coefficients, plain.quadratic_coefficients)
+    K = crossed.cross_term_forms
+    added = np.einsum("ni,jik,nk->nj", W, K, W)
+    base = plain.noise_free(W)
+    np.testing.assert_allclose(crossed.noise_free(W) - added, base, rtol=0,
+                               atol=8 * EPS * np.abs(base).max())
+    np.testing.assert_array_equal(StrainGaugeSensor(seed=3, cross_terms=0.2).cross_term_forms, K)
+    assert not np.allclose(StrainGaugeSensor(seed=4, cross_terms=0.2).cross_term_forms, K)
+
+
+def test_cross_terms_are_bounded_by_their_share_of_full_scale() -> None:
+    s = StrainGaugeSensor(seed=5, cross_terms=0.1, force_range=30.0, torque_range=3.0)
+    rng = np.random.default_rng(5)
+    u = rng.normal(size=(2000, 6))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)  # |ŵ| = 1: full scale
+    W = u * np.r_[[30.0] * 3, [3.0] * 3]
+    added = np.abs(np.einsum("ni,jik,nk->nj", W, s.cross_term_forms, W))
+    assert added.max() <= 0.1 * s.full_scale_counts * (1 + 1e-12)
+    assert added.max() > 0.05 * s.full_scale_counts  # and of that size, not negligible
+    with pytest.raises(ValueError, match="cross_terms=-1"):
+        StrainGaugeSensor(cross_terms=-1)
+
+
+def squares_only_rmse(Z: np.ndarray, W: np.ndarray, Zt: np.ndarray, Wt: np.ndarray) -> float:
+    z = Z.mean(axis=0)
+    X, Xt = (np.c_[np.ones(len(A)), A - z, (A - z) ** 2] for A in (Z, Zt))
+    B = np.linalg.lstsq(X, W, rcond=None)[0]
+    return float(np.sqrt(np.mean((Xt @ B - Wt)[:, :3] ** 2)))
+
+
+def test_cross_terms_need_the_cross_monomials_as_the_real_flexure_does() -> None:
+    """The per-gauge square is undone by the squares of the counts alone; the cross terms, as
+    on the 3-D printed sensor, need every monomial (scikit-learn's PolynomialFeatures(2))."""
+    rng = np.random.default_rng(8)
+    W, Wt = wrenches(rng, 3000) / 3, wrenches(rng, 1000) / 3  # within full scale: |ŵ| <= 0.8
+    out = {}
+    for kw in ({"nonlinearity": 0.2}, {"cross_terms": 0.2}):
+        s = StrainGaugeSensor(seed=8, noise_std=0.5, force_range=30.0, torque_range=3.0, **kw)
+        Z, Zt = s.measure(W, rng=rng), s.measure(Wt, rng=rng)
+        full = LeastSquaresCalibrator(degree=2).fit(Z, W).predict(Zt)
+        out[next(iter(kw))] = (squares_only_rmse(Z, W, Zt, Wt),
+                               float(np.sqrt(np.mean((full - Wt)[:, :3] ** 2))))
+    # measured: per-gauge square 0.036 against 0.026 N (the noise floor), cross terms 0.27
+    # against 0.029 N
+    sq, full = out["nonlinearity"]
+    assert sq < 2 * full, out  # squares alone nearly suffice for the per-gauge square
+    sq, full = out["cross_terms"]
+    assert sq > 5 * full, out  # not for cross terms
