@@ -31,14 +31,20 @@ demo: setup
 bench: setup
 	$(BIN)/python benchmarks/calibration_accuracy.py
 
-# The results the docs quote that take minutes (docs/figures.md: which need a long run, and how
-# long); each saves benchmarks/results/NAME.json with its provenance; then the figures check.
+# The results the docs quote that take minutes, each saved to benchmarks/results/NAME.json with
+# its provenance, then the figures check (docs/figures.md: what each step costs). FULL=1 adds
+# the long ones: primordial_puma (the bench extra; 15-40 min) and the GUI frame rate (Xvfb; a
+# quiet machine, or it measures the other jobs).
 figures: setup
-	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[bench]"
 	nice $(BIN)/python benchmarks/calibration_accuracy.py
 	nice $(BIN)/python benchmarks/insitu.py
-	nice $(BIN)/python benchmarks/gui_frame_rate.py --repeats 3
+	MPLBACKEND=Agg nice $(BIN)/python -m demos.calibrate_wrist --out out/wrist
+	cp out/wrist/report.json benchmarks/results/calibrate_wrist.json
+ifdef FULL
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[bench]"
 	nice $(BIN)/python -m benchmarks.primordial_puma
+	nice $(BIN)/python benchmarks/gui_frame_rate.py --repeats 3
+endif
 	$(BIN)/python -m pytest -q tests/test_doc_figures.py
 
 lint: setup

@@ -23,7 +23,8 @@ cloning (SB3 ``ActorCriticPolicy``, maximum likelihood). Metrics:
 * ``fit s``: wall clock of the fit (2 shared cores, BLAS/XLA single-threaded: noisy).
 
 Usage: ``nice python benchmarks/primordial.py [--seeds 20] [--snr 20 40] [--bc-epochs 50]``
-(dynamax from the ``bench`` extra).
+(dynamax from the ``bench`` extra). ``--smoke``: one seed of 1,200 steps, without the EM anchor
+(no JAX compilation: seconds; the test suite checks separately that the bench extra imports).
 """
 
 from __future__ import annotations
@@ -79,15 +80,18 @@ def _k_err(K_hat: np.ndarray, K: np.ndarray, E: np.ndarray, u_s: np.ndarray,
     return float(np.linalg.norm((K_u - K) @ E) / np.linalg.norm(K @ E))
 
 
-def run_seed(seed: int, snr: float, sensor_noise: bool, bc_epochs: int) -> dict[str, float]:
+def run_seed(seed: int, snr: float, sensor_noise: bool, bc_epochs: int, em: bool = True,
+             steps: int = 6000) -> dict[str, float]:
+    """One seed's figures; ``em=False`` skips the EM anchor (the smoke run: no JAX compile),
+    ``steps``: training steps (held-out and novelty runs are half as long)."""
     rng = np.random.default_rng(seed)
     truth = make_primitives(rng, K_TRUE + 1, D_S, D_A)
     u_s = 10 ** rng.uniform(0, 3.5, D_S)
     u_a = 10 ** rng.uniform(-2, -1.5, D_A)
     kw = dict(snr_db=snr, obs_units=u_s, act_units=u_a, sensor_noise=sensor_noise)
-    S, A, z = simulate(rng, truth, 6000, primitives=[0, 1, 2], **kw)
-    S_ho, A_ho, z_ho = simulate(rng, truth, 3000, primitives=[0, 1, 2], **kw)
-    S_nv, A_nv, z_nv = simulate(rng, truth, 3000, primitives=[0, 1, 2, 3], **kw)
+    S, A, z = simulate(rng, truth, steps, primitives=[0, 1, 2], **kw)
+    S_ho, A_ho, z_ho = simulate(rng, truth, steps // 2, primitives=[0, 1, 2], **kw)
+    S_nv, A_nv, z_nv = simulate(rng, truth, steps // 2, primitives=[0, 1, 2, 3], **kw)
     noise_rms = float(np.sqrt(np.mean((truth.signal_std()[1] * 10 ** (-snr / 20) * u_a) ** 2)))
     out: dict[str, float] = {}
 
@@ -111,14 +115,15 @@ def run_seed(seed: int, snr: float, sensor_noise: bool, bc_epochs: int) -> dict[
     out["ours act rmse"] = float(np.sqrt(np.mean((lib.act(S_ho[0]) - A_ho[0]) ** 2))) / noise_rms
     out["ours gate acc"] = _acc(lib.gate(S_ho[0]), z_ho[0], m)
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        em = fit_em(S, A, K_TRUE, seed=seed)
-    out["EM fit s"] = em.seconds
-    m_em = _match(em.states(S[0], A[0]), z[0])
-    out["EM K err"] = float(np.median([
-        _k_err(em.K[i], truth.K[j], truth.E[j], u_s, u_a) for i, j in m_em.items()]))
-    out["EM held-out acc"] = _acc(em.states(S_ho[0], A_ho[0]), z_ho[0], m_em)
+    if em:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            fit = fit_em(S, A, K_TRUE, seed=seed)
+        out["EM fit s"] = fit.seconds
+        m_em = _match(fit.states(S[0], A[0]), z[0])
+        out["EM K err"] = float(np.median([
+            _k_err(fit.K[i], truth.K[j], truth.E[j], u_s, u_a) for i, j in m_em.items()]))
+        out["EM held-out acc"] = _acc(fit.states(S_ho[0], A_ho[0]), z_ho[0], m_em)
 
     ols = fit_ols(S, A)
     out["OLS fit s"] = ols.seconds
@@ -158,20 +163,22 @@ def report(rows: list[dict], title: str) -> list[tuple[str, bool, str]]:
         print(f"{met:<14}" + "".join(f"{_stat(rows, f'{m} {met}'):>24}" for m in methods))
     med = {k: float(np.median([r[k] for r in rows if k in r])) for k in rows[0]}
     n_right = sum(r["ours n"] == K_TRUE for r in rows)
-    ratio_t = float(np.median([r["EM fit s"] / r["ours fit s"] for r in rows]))
-    ratio_k = med["ours K err"] / med["EM K err"]
     targets = [
         ("right number of primitives (untold)", n_right == len(rows),
          f"{n_right}/{len(rows)} seeds found {K_TRUE}"),
-        ("K err <= 1.2x EM's (told k)", ratio_k <= 1.2, f"{ratio_k:.2f}x"),
-        ("held-out acc >= EM's", med["ours held-out acc"] >= med["EM held-out acc"],
-         f"{med['ours held-out acc']:.4f} vs {med['EM held-out acc']:.4f}"),
         ("unseen primitive flagged >= 90 %", med["ours novel hit"] >= 0.9,
          f"{med['ours novel hit']:.4f}"),
         ("false alarms <= 5 %", med["ours false alarm"] <= 0.05,
          f"{med['ours false alarm']:.4f}"),
-        ("fit >= 10x faster than EM", ratio_t >= 10, f"{ratio_t:.0f}x"),
     ]
+    if "EM fit s" in med:  # the targets against the EM anchor (skipped by --smoke)
+        ratio_t = float(np.median([r["EM fit s"] / r["ours fit s"] for r in rows]))
+        ratio_k = med["ours K err"] / med["EM K err"]
+        targets[1:1] = [
+            ("K err <= 1.2x EM's (told k)", ratio_k <= 1.2, f"{ratio_k:.2f}x"),
+            ("held-out acc >= EM's", med["ours held-out acc"] >= med["EM held-out acc"],
+             f"{med['ours held-out acc']:.4f} vs {med['EM held-out acc']:.4f}")]
+        targets.append(("fit >= 10x faster than EM", ratio_t >= 10, f"{ratio_t:.0f}x"))
     for name, ok, fig in targets:
         print(f"  target {name:<38} {'met' if ok else 'NOT met':>8}   ({fig})")
     return targets
@@ -186,22 +193,32 @@ def main() -> None:
                     help="skip the action-noise-only scenario (at the first SNR)")
     add_arguments(ap)
     args = ap.parse_args()
-    require("dynamax", "bench", "benchmarks/primordial.py (its EM baseline)")
+    em = not args.smoke
+    steps = 6000
     if args.smoke:
+        # seconds, not minutes: no EM anchor (its JAX compilation alone takes minutes on a
+        # loaded machine; tests/test_benchmarks_smoke.py checks that the bench extra imports)
         args.seeds, args.snr, args.bc_epochs, args.no_clean_sensors = 1, [20.0], 1, True
+        steps = 1200
+    else:
+        require("dynamax", "bench", "benchmarks/primordial.py (its EM baseline)")
     cap = Capture.start()
     t0 = time.perf_counter()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        rng = np.random.default_rng(12345)
-        tr = make_primitives(rng, 3, D_S, D_A)
-        S, A, _ = simulate(rng, tr, 6000, snr_db=30)
-        tc = time.perf_counter()
-        fit_em(S, A, K_TRUE, restarts=1, n_iters=2)
-        for T in (3000,):
-            S2, A2, _ = simulate(rng, tr, T, snr_db=30)
-            fit_em(S2, A2, K_TRUE, restarts=1, n_iters=1)
-    print(f"EM JIT compilation (not in the EM fit times): {time.perf_counter() - tc:.1f} s")
+    if em:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            rng = np.random.default_rng(12345)
+            tr = make_primitives(rng, 3, D_S, D_A)
+            S, A, _ = simulate(rng, tr, 6000, snr_db=30)
+            tc = time.perf_counter()
+            fit_em(S, A, K_TRUE, restarts=1, n_iters=2)
+            for T in (3000,):
+                S2, A2, _ = simulate(rng, tr, T, snr_db=30)
+                fit_em(S2, A2, K_TRUE, restarts=1, n_iters=1)
+        print(f"EM JIT compilation (not in the EM fit times): {time.perf_counter() - tc:.1f} s")
+    else:
+        print("smoke run: EM anchor skipped (no JAX compilation); its figures and targets "
+              "are left out")
     scenarios = [(snr, True) for snr in args.snr]
     if not args.no_clean_sensors:
         scenarios.append((args.snr[0], False))
@@ -209,7 +226,7 @@ def main() -> None:
     for snr, eiv in scenarios:
         rows = []
         for seed in range(args.seeds):
-            rows.append(run_seed(seed, snr, eiv, args.bc_epochs))
+            rows.append(run_seed(seed, snr, eiv, args.bc_epochs, em=em, steps=steps))
             print(f"  snr {snr:g} {'eiv' if eiv else 'clean-sensors'} seed {seed}: "
                   + ", ".join(f"{k}={v:.4g}" for k, v in rows[-1].items()), flush=True)
         name = f"{snr:g} dB, noise on {'sensors and actions' if eiv else 'actions only'}"

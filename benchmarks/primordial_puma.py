@@ -277,7 +277,9 @@ def table_row(summary: Any) -> dict[str, Any]:
 
 
 def replay_section(ids: dict[str, str], data: Path, starts: list[int], seconds: float,
-                   delay: int) -> dict[str, Any]:
+                   delay: int, bc: bool = True) -> dict[str, Any]:
+    """``bc=False`` (the smoke run) leaves out behaviour cloning (torch's import and training
+    are most of a smoke run's time; ``benchmarks/primordial.py --smoke`` trains it)."""
     res: dict[str, Any] = {}
     for kind, target in (("guarded_move", 0.95), ("mating", 0.90)):
         seqs = first_n_seconds(load_demonstrations(ids[kind], data_path=data), seconds)
@@ -296,7 +298,10 @@ def replay_section(ids: dict[str, str], data: Path, starts: list[int], seconds: 
         else:
             policies.append(("scripted operator", make_operator(env, seed=7), False))
         try:
-            policies.append(("behaviour cloning", bc_policy(seqs, delay), True))
+            if bc:
+                policies.append(("behaviour cloning", bc_policy(seqs, delay), True))
+            else:
+                say("  (behaviour cloning skipped: --smoke)")
         except ImportError as exc:
             say(f"  (behaviour cloning unavailable: {exc})")
         say(f"\nreplay: {kind} on {len(starts)} random starts (learned from "
@@ -502,11 +507,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.smoke:  # tiny sizes, its own folder (datasets are cached by id under --out)
         if args.out == parser.get_default("out"):
             args.out = Path("out/bench_primordial_smoke")
-        args.starts, args.seconds = 2, 4.0
+        args.starts, args.seconds = 1, 4.0
     args.out.mkdir(parents=True, exist_ok=True)
     data = args.out / "datasets"
     starts = list(range(1000, 1000 + (20 if args.quick else args.starts)))
-    sizes = dict(n_train=3, n_test=2, n_mating=3, n_tool=2) if args.smoke else dict(
+    sizes = dict(n_train=2, n_test=1, n_mating=2, n_tool=1) if args.smoke else dict(
         n_train=60, n_test=20, n_mating=40)
     ids = datasets(data, **sizes)
     say(f"datasets ready in {data} ({time.perf_counter() - t0:.0f} s)")
@@ -516,13 +521,14 @@ def main(argv: list[str] | None = None) -> int:
     report: dict[str, Any] = {}
     counts = [1, 2, 5, 10, 20, 40, 60] if args.quick else [1, 2, 3, 5, 8, 12, 16, 20, 30, 45, 60]
     if args.smoke:
-        counts = [1, 3]
+        counts = [1, 2]
     delay = 4
     if "curve" in only:
         report["extraction"] = extraction_curve(ids, data, controllers, counts)
         delay = report["extraction"]["guarded_move"]["delay"]
     if "replay" in only:
-        report["replay"] = replay_section(ids, data, starts, args.seconds, delay)
+        report["replay"] = replay_section(ids, data, starts, args.seconds, delay,
+                                          bc=not args.smoke)
     if "recognition" in only:
         report["recognition"] = recognition_section(ids, data, args.seconds, delay, controllers,
                                                     em=not (args.no_em or args.smoke))

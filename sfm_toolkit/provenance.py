@@ -26,12 +26,16 @@ import os
 import platform
 import subprocess
 import sys
+import time
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 #: the repository root (of a source checkout; the paths in ``depends_on`` are relative to it)
 ROOT = Path(__file__).resolve().parents[1]
+#: when this process imported the module (a benchmark imports it before its work starts): a
+#: depended-on file modified after it may differ from the code the process ran
+STARTED = time.time()
 
 
 def file_hash(path: str | os.PathLike) -> str:
@@ -124,16 +128,34 @@ def relative(path: str | os.PathLike) -> str:
         return str(path)
 
 
+def modified_since(path: str | os.PathLike, t: float) -> bool:
+    """Whether a file (or one of a folder's ``*.py`` files) was modified after time ``t``."""
+    p = Path(path)
+    p = p if p.is_absolute() else ROOT / p
+    files = sorted(p.rglob("*.py")) if p.is_dir() else [p]
+    return any(f.exists() and f.stat().st_mtime > t for f in files)
+
+
 def provenance(depends_on: Iterable[str | os.PathLike], smoke: bool = False) -> dict[str, Any]:
     """The provenance of a result made now by this process from the code in ``depends_on``
-    (see the module docstring); ``smoke``: a tiny run whose figures must not be quoted."""
+    (see the module docstring); ``smoke``: a tiny run whose figures must not be quoted.
+
+    The hashes are taken now, at the end of the run; ``changed_during_run`` lists the files
+    modified since the process started (:data:`STARTED`): their hash may not be that of the
+    code that ran, so such a result must be re-run (``tests/test_doc_figures.py`` says so)."""
     files = sorted({relative(p) for p in depends_on})
+    changed = [f for f in files if (ROOT / f).exists() and modified_since(f, STARTED)]
+    if changed:
+        print(f"provenance: {', '.join(changed)} changed during the run: re-run it on a quiet "
+              "checkout", file=sys.stderr)
     dirty = _git("status", "--porcelain", "--", *files)
     return {"commit": _git("rev-parse", "HEAD"),
             "dirty": bool(dirty),  # the depended-on files differ from the commit
             "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             "command": " ".join([Path(sys.executable).name, *sys.argv]),
             "smoke": bool(smoke), "machine": machine(),
+            "started": _dt.datetime.fromtimestamp(STARTED, _dt.UTC).isoformat(timespec="seconds"),
+            "changed_during_run": changed,
             "depends_on": {f: file_hash(f) for f in files if (ROOT / f).exists()}}
 
 

@@ -23,7 +23,7 @@ BENCHMARKS = [
     ("env_throughput", [], None),
     ("finger_press", [], None),
     ("insitu", ["--out", "{tmp}/insitu"], None),
-    ("primordial", [], "dynamax"),
+    ("primordial", [], None),  # --smoke skips the EM anchor: test_bench_extra_imports
     ("primordial_puma", ["--out", "{tmp}/puma"], None),
     ("wander_baselines", ["--quiet"], None),
     ("wander_ppo", [], "stable_baselines3"),
@@ -78,3 +78,17 @@ def test_smoke_without_a_folder_saves_nothing(tmp_path: Path) -> None:
     assert "not saved" in proc.stdout
     after = {p: p.stat().st_mtime for p in (ROOT / "benchmarks/results").glob("*.json")}
     assert after == before
+
+
+def test_bench_extra_imports() -> None:
+    """The EM anchor's path (``benchmarks/skill_baselines.fit_em``: dynamax, jax) imports, which
+    the smoke runs skip (its JAX compilation takes minutes); the full runs fit it."""
+    if _missing("dynamax"):
+        pytest.skip("the bench extra (dynamax) is not installed")
+    code = ("import benchmarks.skill_baselines as b, inspect; "
+            "from dynamax.hidden_markov_model import LinearRegressionHMM; "
+            "import jax.numpy, jax.random; "
+            "assert 'LinearRegressionHMM' in inspect.getsource(b.fit_em)")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]

@@ -93,6 +93,15 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
     ("docs/wander_skill.md", "collides twice as often as the teacher ({} against",
      "wander_skill", f"{WS}.collisions_per_minute", f2),
     ("README.md", "stuck {} % of the time", "wander_skill", f"{WS}.stuck_fraction_10s", pct),
+    # the wrist calibration (demos/calibrate_wrist.py's report.json, copied by make figures)
+    *[("README.md", "{}", "calibrate_wrist", f"table1_rows.{load.replace('.', chr(92) + '.')}"
+       f"/{method}", str)
+      for load in ("9.26", "25.24") for method in ("ls", "sfm", "sfm_comp")],
+    ("README.md", "at a 7 cm arm the frame-free error is {} N", "calibrate_wrist",
+     "dynamics.0.frame_free_plain", lambda v: f"{v:.4f}"),
+    ("README.md", "there, {} N at 1 rad/s", "calibrate_wrist", "dynamics.1.frame_free_plain", f3),
+    ("README.md", "compensated, 2 rad/s reaches {} N", "calibrate_wrist",
+     "dynamics.2.frame_free_compensated", f3),
     # in situ (benchmarks/insitu.py)
     ("docs/insitu.md", "the statistics are {} B", "insitu", "statistics_bytes",
      lambda v: f"{v:,d}"),
@@ -103,11 +112,25 @@ LEGACY = {
     "wander_skill": "benchmarks/wander_skill.py at commit 956dd29 (Wander recipe, 2 CPUs)",
     "wander_ppo": "benchmarks/wander_ppo.py --steps 1000000 (commits up to 956dd29)",
     "wander_vec_throughput": "benchmarks/wander_ppo.py --throughput 2000 (before 956dd29)",
+    # its own provenance format (git_commit, machine, command), not save_result's
+    "finger_skill": "benchmarks/finger_skill.py at commit 672d69f (results in 137a773)",
 }
 
 
 def _derived(name: str, data: dict[str, Any]) -> dict[str, Any]:
     """Figures the docs quote that are counts of saved per-episode values."""
+    if name == "calibrate_wrist":  # the README's Table 1 rows, as demos/wrist_report prints them
+        labels = {"ls": "LS", "sfm": "SFM", "sfm_comp": "SFM+comp"}
+        loads = list(data["table1"])
+        data["table1_rows"] = {}
+        for load in loads:
+            for method, label in labels.items():
+                r = data["table1"][load][method]
+                t = data["time_s"]["ls" if method == "ls" else "sfm"] / 60
+                minutes = f" {t:.1f}" if load == loads[0] else ""
+                data["table1_rows"][f"{load}/{method}"] = (
+                    f"{float(load):.2f} | {label} | {r['mean']:.3f} {r['error_pct']:.2f} "
+                    f"{r['acc']:.4f}{minutes} |")
     if name == "wander_skill":
         s = data["methods"]["skill"]
         steps = round(data["minutes"] * 60 / 0.05)
@@ -151,6 +174,11 @@ def test_results_are_current(path: Path) -> None:
         pytest.skip(f"legacy result: {LEGACY[path.stem]}")
     prov = doc["provenance"]
     assert not prov["smoke"], f"{path.name} is a --smoke result"
+    during = prov.get("changed_during_run", [])
+    assert not during, (f"{path.name}: {during} changed while it ran (the hashes may not be the "
+                        f"code that ran): re-run `{prov['command']}`")
     changed = stale(doc)
     assert not changed, (f"{path.name} is older than the code it measures ({changed} changed "
-                         f"since commit {prov['commit'][:10]}): re-run `{prov['command']}`")
+                         f"since commit {prov['commit'][:10]}): re-run `{prov['command']}`"
+                         + (" and copy its report.json here (make figures does both)"
+                            if path.stem == "calibrate_wrist" else ""))
