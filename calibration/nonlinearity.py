@@ -38,10 +38,11 @@ EXCESS_MIN = 3.0
 #: of the excess variance of the discarded directions to be named.
 EXPLAINED_MIN = 0.5
 #: Shape from motion warns when the nonlinear share (rms of the readings outside the load
-#: subspace, above the noise, relative to the rms load signal) exceeds this: 0.1 %. The
-#: simulated sensor's share is about 0.14 times its ``nonlinearity`` at 70 % of full scale
-#: (0.5 % gives 0.05 %, 2 % gives 0.28 %, 10 % gives 1.4 %).
-NONLINEAR_WARN = 1e-3
+#: subspace, above the noise, relative to the rms load signal) exceeds this: 0.2 %. The
+#: simulated wrist sensor's share is about 0.18 times its ``nonlinearity`` under 1-3 kg at
+#: 30 N full scale (0.5 % gives 0.09 %, 2 % gives 0.36 %, 10 % gives 1.8 %;
+#: ``benchmarks/nonlinear_sensor.py``), FingerPress-v0's fingertips (0.5 %, 40 N) 0.05 %.
+NONLINEAR_WARN = 2e-3
 #: Where the analysis of nonlinear sensors is documented.
 DESIGN_SECTION = "docs/design.md, 'Nonlinear sensors'"
 
@@ -216,7 +217,8 @@ def excess_message(diag: ExcessDiagnosis, d: int, what: str) -> str:
             f"linear in the load (nonlinear share {diag.nonlinear_share:.2%} of the load "
             f"signal, a lower bound on a linear calibration's relative error){plane}. The "
             "experiment is fine; a linear model is not: calibrate with reference loads and "
-            "LeastSquaresCalibrator(degree=2), or see "
+            "LeastSquaresCalibrator(degree=2), or (below this gap limit) with 8 or more known "
+            "loads and ShapeFromMotionCalibrator(degree=2); see "
             f"{DESIGN_SECTION} for what shape from motion can recover."
         )
     if diag.cause == "drift":

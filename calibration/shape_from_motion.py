@@ -43,6 +43,7 @@ from calibration.nonlinearity import (
     excess_message,
 )
 from calibration.orientation import Alignment, procrustes_align
+from calibration.polynomial_sfm import MIN_KNOWN_LOADS, refine_quadratic
 from calibration.streaming import MomentStatistics
 from calibration.subspace import LoadSubspace
 
@@ -59,7 +60,7 @@ DIAGNOSTIC_SAMPLES = 50_000
 
 #: Default ``max_nonlinearity``: past a nonlinear share of 5 % of the load signal the linear
 #: fit is refused (its error is then at least 5 % of the load; measured on the simulated sensor
-#: about 2.3 times the share, ``benchmarks/nonlinear_sensor.py``).
+#: about 2.1 times the share, ``benchmarks/nonlinear_sensor.py``).
 MAX_NONLINEARITY = 0.05
 
 
@@ -104,11 +105,18 @@ class ShapeFromMotionCalibrator:
         below which the loads are considered confined to a plane or a small cone (the whole
         sphere gives 1/3, a hemisphere 1/12, a 45° cone 0.006).
     max_iter: iteration limit of the refinement.
+    degree: 1 (default, the paper's linear calibration) or 2: :meth:`fit` then refines the
+        oriented linear solution into a map quadratic in the load coordinates and linear in the
+        discarded ones, fitted to the magnitudes and the known loads together
+        (:mod:`calibration.polynomial_sfm`; at least 8 known loads: from 8 it was measured to
+        beat least squares with the same known loads, ``benchmarks/nonlinear_sensor.py``);
+        the result is a degree-2 :class:`Calibration`. Not for :meth:`fit_trials` or
+        :meth:`partial_fit`.
     max_nonlinearity: the fit measures the nonlinear share ``ρ`` of the response (the rms of
         the readings outside the load subspace above the noise measured on the data, relative
         to the load signal; :mod:`calibration.nonlinearity`); a linear calibration's relative
         error is at least ``ρ``. It warns (:class:`NonlinearResponseWarning`) from
-        ``NONLINEAR_WARN`` (0.1 %) and refuses (:class:`NonlinearResponseError`) above this
+        ``NONLINEAR_WARN`` (0.2 %) and refuses (:class:`NonlinearResponseError`) above this
         (default 5 %; ``None`` never refuses). See ``docs/design.md``, "Nonlinear sensors".
     half_life: :meth:`partial_fit` only: forgetting half-life, in samples (or in seconds when
         ``sample_period`` is given); ``None`` (default) weighs all samples equally.
@@ -144,6 +152,7 @@ class ShapeFromMotionCalibrator:
         min_coverage: float = 0.01,
         max_iter: int = 50,
         max_nonlinearity: float | None = MAX_NONLINEARITY,
+        degree: int = 1,
         force_unit: str = "N",
         half_life: float | None = None,
         sample_period: float | None = None,
@@ -159,6 +168,7 @@ class ShapeFromMotionCalibrator:
         self.min_coverage = min_coverage
         self.max_iter = max_iter
         self.max_nonlinearity = max_nonlinearity
+        self.degree = degree
         self.force_unit = force_unit
         self.half_life = half_life
         self.sample_period = sample_period
@@ -172,6 +182,11 @@ class ShapeFromMotionCalibrator:
         if self.refine not in ("auto", "none", "radial", "orthogonal"):
             raise CalibrationError(
                 f"refine={self.refine!r}; use 'auto', 'orthogonal', 'radial' or 'none'."
+            )
+        if isinstance(self.degree, bool) or self.degree not in (1, 2):
+            raise CalibrationError(
+                f"degree={self.degree!r}; use 1 (linear) or 2 (quadratic refinement with known "
+                "loads)."
             )
         limit = self.max_nonlinearity
         if limit is not None and not (isinstance(limit, int | float) and limit > 0):
@@ -278,7 +293,8 @@ class ShapeFromMotionCalibrator:
     def _check_nonlinearity(self, excess: ExcessDiagnosis, d: int) -> None:
         """Warn from ``NONLINEAR_WARN``, refuse above ``max_nonlinearity``: the response is
         measurably not linear (:mod:`calibration.nonlinearity`)."""
-        if excess.cause != "nonlinear" or excess.nonlinear_share < NONLINEAR_WARN:
+        if (excess.cause != "nonlinear" or excess.nonlinear_share < NONLINEAR_WARN
+                or self.degree == 2):  # the quadratic refinement is the remedy
             return
         share = excess.nonlinear_share
         limit = self.max_nonlinearity
@@ -288,9 +304,10 @@ class ShapeFromMotionCalibrator:
         warnings.warn(
             f"the sensor's response is not linear in the load: {excess.figures()}. The "
             f"nonlinear share is {share:.2%} of the load signal, so this linear calibration's "
-            f"error is at least {share:.2%} of the load (about 2.3 times that was measured on "
-            "the simulated sensor, benchmarks/nonlinear_sensor.py). With reference loads, "
-            "LeastSquaresCalibrator(degree=2) removes it; see docs/design.md, 'Nonlinear "
+            f"error is at least {share:.2%} of the load (about 2.1 times that was measured on "
+            "the simulated sensor, benchmarks/nonlinear_sensor.py). With 8 or more known loads "
+            "ShapeFromMotionCalibrator(degree=2) fits a quadratic map; with references for "
+            "every sample, LeastSquaresCalibrator(degree=2). See docs/design.md, 'Nonlinear "
             "sensors'.",
             NonlinearResponseWarning, stacklevel=4,
         )
@@ -321,8 +338,17 @@ class ShapeFromMotionCalibrator:
 
         ``known_loads = (Z_known (k, p), F_known (k, d))`` orients and scales the result into
         the sensor frame (three non-coplanar loads, or two plus ``prior``, a nominal calibration
-        matrix ``(d, p)`` of the same sensor that only decides the handedness).
+        matrix ``(d, p)`` of the same sensor that only decides the handedness). With
+        ``degree=2`` they are required (at least 8) and also fit the quadratic refinement.
         """
+        self._check_params()
+        if self.degree == 2 and known_loads is None:
+            raise DegenerateKnownLoadsError(
+                "degree=2 fits the quadratic map to the magnitudes and the known loads together: "
+                "the magnitudes alone leave a rotation field free, so give known_loads (at least "
+                f"{MIN_KNOWN_LOADS[self.force_dim]} loads in different directions), or use "
+                "degree=1."
+            )
         C, z0, diag = self._fit_unit_frame(Z, magnitudes)
         for name in ("stats_", "stats_slow_", "stats_bias_", "stats_bias_slow_",
                      "stream_counts_", "_pending_known_loads", "_stream_bias", "_bias_ref"):
@@ -332,6 +358,17 @@ class ShapeFromMotionCalibrator:
         self.alignment_: Alignment | None = None
         if known_loads is not None:
             self._align(*known_loads, prior=prior, before="fitting")
+        if self.degree == 2:
+            Zf = np.asarray(Z, dtype=float)
+            mags = (np.ones(Zf.shape[0]) if magnitudes is None
+                    else as_real("magnitudes", magnitudes).reshape(-1))
+            Zk = as_matrix("Z_known", known_loads[0], cols=Zf.shape[1], rows="known loads")
+            Fk = as_matrix("F_known", known_loads[1], cols=self.force_dim, rows="known loads")
+            cal, qdiag = refine_quadratic(Zf, mags, Zk, Fk, self.calibration_,
+                                          max_iter=self.max_iter)
+            cal.metadata["degree"] = 2
+            self.calibration_ = cal
+            self.diagnostics_["quadratic"] = qdiag
         return self
 
     def align(
@@ -411,6 +448,9 @@ class ShapeFromMotionCalibrator:
         ``magnitudes``: optional per-trial relative load magnitudes ``(n_k,)`` (see :meth:`fit`).
         """
         self._check_params()
+        if self.degree != 1:
+            raise CalibrationError("fit_trials is linear (degree=1); the quadratic refinement "
+                                   "is for fit(Z, known_loads=..., magnitudes=...).")
         d = self.force_dim
         K = len(trials)
         if not (len(moment_arms) == K and len(known_loads) == K):
@@ -512,6 +552,9 @@ class ShapeFromMotionCalibrator:
         Only the linear (noise-corrected) solution is streamed; 3-D or planar forces
         (``fit_trials`` has no streaming form). See ``docs/insitu.md``.
         """
+        if self.degree != 1:
+            raise CalibrationError("partial_fit streams the linear solution (degree=1); the "
+                                   "quadratic refinement is for fit(Z, known_loads=...).")
         return _streaming.partial_fit(self, Z_chunk, known_loads, prior)
 
     def merge(self, other: ShapeFromMotionCalibrator | MomentStatistics

@@ -174,3 +174,69 @@ def test_past_the_limit_the_fit_refuses_and_none_never_does() -> None:
     assert len(caught) == 1 and est.diagnostics_["nonlinear_share"] > 0.03
     with pytest.raises(ValueError, match="max_nonlinearity=0"):
         sphere_fit(0.0, max_nonlinearity=0)
+
+
+# -- ShapeFromMotionCalibrator(degree=2): the quadratic map from magnitudes and known loads ----
+def quadratic_case(nonlinearity: float, k: int, seed: int = 6):
+    """1-3 kg waved over the sphere, ``k`` known holds, a held-out set."""
+    rng = np.random.default_rng(seed)
+    sensor = wrist(nonlinearity)
+    mags = np.repeat([1.0, 2.0, 3.0], 1000)
+    F = G * sphere(rng, mags.size) * mags[:, None]
+    Z = readings(sensor, F, rng)
+    Fk = G * sphere(rng, k) * rng.choice([1.0, 2.0, 3.0], k)[:, None]
+    Zk = readings(sensor, np.repeat(Fk, 50, axis=0), rng).reshape(k, 50, -1).mean(axis=1)
+    Ft = G * sphere(rng, 1000) * rng.choice([1.0, 2.0, 3.0], 1000)[:, None]
+    return Z, mags / 3, (Zk, Fk), readings(sensor, Ft, rng), Ft
+
+
+def force_rmse(P: np.ndarray, F: np.ndarray) -> float:
+    return float(np.sqrt(np.mean((P - F) ** 2)))
+
+
+def test_quadratic_map_beats_least_squares_with_the_same_known_loads(tmp_path) -> None:
+    from calibration import Calibration, LeastSquaresCalibrator
+
+    Z, mags, known, Zt, Ft = quadratic_case(0.1, 16)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", NonlinearResponseWarning)  # degree 2 is the remedy
+        quad = ShapeFromMotionCalibrator(degree=2).fit(Z, known_loads=known, magnitudes=mags)
+    lin = ShapeFromMotionCalibrator(max_nonlinearity=None)
+    with pytest.warns(NonlinearResponseWarning):
+        lin.fit(Z, known_loads=known, magnitudes=mags)
+    ls = LeastSquaresCalibrator().fit(*known)
+    e_quad, e_lin, e_ls = (force_rmse(est.predict(Zt), Ft) for est in (quad, lin, ls))
+    # measured (benchmarks/nonlinear_sensor.py, 5 seeds): 0.020, 0.47 and 0.068 N
+    assert e_quad < e_ls / 2 and e_quad < e_lin / 10, (e_quad, e_ls, e_lin)
+    cal = quad.calibration_
+    assert cal.degree == 2 and cal.frame == "sensor" and cal.metadata["degree"] == 2
+    assert quad.diagnostics_["quadratic"]["magnitude_rms"] < \
+        quad.diagnostics_["quadratic"]["magnitude_rms_start"] / 5
+    back = Calibration.load(cal.save(tmp_path / "quad.json"))
+    np.testing.assert_array_equal(back.apply(Zt), quad.predict(Zt))
+
+
+def test_quadratic_map_on_a_linear_sensor_stays_at_the_noise() -> None:
+    Z, mags, known, Zt, Ft = quadratic_case(0.0, 16)
+    quad = ShapeFromMotionCalibrator(degree=2).fit(Z, known_loads=known, magnitudes=mags)
+    lin = ShapeFromMotionCalibrator().fit(Z, known_loads=known, magnitudes=mags)
+    # measured 0.0045 N both: the quadratic terms stay near zero
+    assert force_rmse(quad.predict(Zt), Ft) < 1.5 * force_rmse(lin.predict(Zt), Ft)
+
+
+def test_quadratic_map_needs_enough_known_loads() -> None:
+    from calibration import CalibrationError, DegenerateKnownLoadsError
+
+    Z, mags, (Zk, Fk), _, _ = quadratic_case(0.1, 8)
+    with pytest.raises(DegenerateKnownLoadsError, match="give known_loads"):
+        ShapeFromMotionCalibrator(degree=2).fit(Z, magnitudes=mags)
+    with pytest.raises(DegenerateKnownLoadsError, match="4 known loads are too few.*at least 8"):
+        ShapeFromMotionCalibrator(degree=2).fit(Z, known_loads=(Zk[:4], Fk[:4]),
+                                                magnitudes=mags)
+    with pytest.raises(CalibrationError, match="degree=3"):
+        ShapeFromMotionCalibrator(degree=3).fit(Z, known_loads=(Zk, Fk))
+    with pytest.raises(CalibrationError, match="fit_trials is linear"):
+        ShapeFromMotionCalibrator(degree=2).fit_trials([Z] * 3, [np.zeros(3)] * 3,
+                                                       [(Zk, Fk)] * 3)
+    with pytest.raises(CalibrationError, match="partial_fit streams the linear"):
+        ShapeFromMotionCalibrator(degree=2).partial_fit(Z)
