@@ -23,6 +23,7 @@ BENCHMARKS = [
     ("env_throughput", [], None),
     ("finger_press", [], None),
     ("insitu", ["--out", "{tmp}/insitu"], None),
+    ("nonlinear_sensor", [], None),
     ("primordial", [], None),  # --smoke skips the EM anchor: test_bench_extra_imports
     ("primordial_puma", ["--out", "{tmp}/puma"], None),
     ("wander_baselines", ["--quiet"], None),
