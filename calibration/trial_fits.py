@@ -129,14 +129,16 @@ def fit_sfm_groups(groups: Sequence[TrialGroup], dof: int, bias: bool = True,
 
 def fit_ls_groups(groups: Sequence[TrialGroup], dof: str | int = "auto", bias: bool = True,
                   error_deg: float = 0.0, mass_error: float = 0.0, seed: int = 0,
-                  min_torque: float = MIN_TORQUE_EXCITATION) -> GroupFit:
+                  min_torque: float = MIN_TORQUE_EXCITATION, degree: int = 1) -> GroupFit:
     """Least squares against the groups' true wrench, perturbed when ``error_deg`` (a rotation
     per sample about a random axis) or ``mass_error`` (a scale ``1 + e``) are given. ``dof``
-    ``"auto"``: 6 when :func:`torque_excitation` reaches ``min_torque`` (N·m), else 3."""
+    ``"auto"``: 6 when :func:`torque_excitation` reaches ``min_torque`` (N·m), else 3.
+    ``degree`` 2: quadratic in the counts (:class:`LeastSquaresCalibrator`)."""
     if any(g.wrench is None for g in groups):
-        raise TrialSetupError("least squares needs the reference wrench of every sample, but the "
-                              "dataset has no 'wrench' info; record with an sfm_envs environment "
-                              "or use shape from motion.")
+        raise TrialSetupError("least squares needs the reference wrench of every sample, but "
+                              "none was given (a dataset without 'wrench' info: record with an "
+                              "sfm_envs environment; a log: name its reference columns with "
+                              "--wrench-columns), or use shape from motion.")
     Z = np.vstack([g.Z for g in groups])
     W = np.vstack([g.wrench for g in groups])
     exc_t = torque_excitation(W)
@@ -163,7 +165,7 @@ def fit_ls_groups(groups: Sequence[TrialGroup], dof: str | int = "auto", bias: b
         ref, err = W, np.zeros(6)
         notes.append("reference: the recorded true wrench, exact (an oracle; a reference error "
                      "and a mass error make it realistic)")
-    est = LeastSquaresCalibrator(bias=bias).fit(Z, ref[:, :d])
+    est = LeastSquaresCalibrator(bias=bias, degree=degree).fit(Z, ref[:, :d])
     diag = est.diagnostics_
     report = {
         "samples": int(Z.shape[0]),
@@ -173,6 +175,7 @@ def fit_ls_groups(groups: Sequence[TrialGroup], dof: str | int = "auto", bias: b
         "direction_coverage": direction_coverage(W[:, :3]),
         "torque_excitation": exc_t,
         "reference_rms_error": err[:d].tolist(),
+        "degree": int(degree),
     }
     return GroupFit(est.calibration_, est, d, report, notes)
 

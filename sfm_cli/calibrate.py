@@ -8,6 +8,9 @@
                   [--json-report FILE] [--gauge-key gauges]
     sfm-calibrate DATASET_ID [...] --method sfm --stream [--half-life S] [--bias-half-life S]
                   [--lag-compensation] [--chunk S] [--known-loads FILE.npz] [-o FILE.json]
+    sfm-calibrate LOG.csv|LOG.npz [...] --gauge-columns g0,g1,...|g* [--trial-column NAME]
+                  [--arm-columns rx,ry,rz] [--mass-column NAME] [--wrench-columns fx,fy,fz[,...]]
+                  [--known-loads FILE.npz|FILE.csv [--known-force-columns fx,fy,fz]] ...
 
 Every episode of every dataset is a trial. Trials are grouped by the moment arm of their proof
 mass (``payload_offset``, sensor frame) and its mass; with at least three distinct arms whose end
@@ -27,6 +30,11 @@ The work is done by ``sfm_toolkit.calibrate_datasets`` (datasets to a result) an
 ``calibration.trials``, ``calibration.known_loads`` and ``calibration.trial_fits``; this module
 parses the arguments, checks the output files and prints the report. Its former helpers are
 re-exported here under their old names.
+
+Logs of a real sensor (``*.csv`` with a header line, or ``*.npz`` of named arrays) are read by
+column name (``sfm_toolkit.calibrate_logs``): a trial per file, or per value of
+``--trial-column``; the same fits, report and output file. ``--degree 2`` makes ``--method ls``
+quadratic in the counts (nonlinear sensors, ``docs/design.md``).
 
 ``--stream`` streams the samples in recorded order through ``partial_fit`` (3-DOF, one constant
 load, constant memory; optional forgetting) and prints the estimate's error over time, each
@@ -58,6 +66,7 @@ from calibration.trials import (
 )
 from sfm_cli.errors import run_reporting_errors
 from sfm_toolkit import calibrate_datasets, format_report
+from sfm_toolkit.calibrate import LogColumns, calibrate_logs, is_log
 
 __all__ = ["main", "build_parser", "run", "save_known_loads", "load_known_loads",
            "CLIError", "TrialGroup", "perturb_reference", "torque_excitation",
@@ -117,8 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
             "holds the true wrench, the errors against it. See docs/calibrate.md.", 79),
         epilog=KNOWN_LOADS_HELP,
     )
-    p.add_argument("dataset_ids", nargs="+", metavar="DATASET_ID",
-                   help="Minari dataset id(s), e.g. sfm/puma-calibrate/scripted-v0")
+    p.add_argument("dataset_ids", nargs="+", metavar="DATASET_ID|LOG",
+                   help="Minari dataset id(s), e.g. sfm/puma-calibrate/scripted-v0, or log "
+                        "files (.csv with a header line, .npz of named arrays)")
     p.add_argument("--method", choices=("sfm", "ls"), required=True,
                    help="sfm: shape from motion (raw gauges + known loads); ls: least squares "
                         "against the dataset's recorded wrench")
@@ -151,6 +161,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tool-com", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
                    help="its centre of mass, m, sensor frame (PumaWrist-v0: 0 0 0.03); the "
                         "6-DOF moment arm of a trial is the centre of mass of tool + proof mass")
+    p.add_argument("--degree", type=int, choices=(1, 2), default=1,
+                   help="ls: 1 (linear in the counts, default) or 2 (every monomial of degree "
+                        "<= 2, cross terms included: nonlinear sensors)")
+    g = p.add_argument_group("logs (.csv / .npz files instead of datasets, docs/calibrate.md)")
+    g.add_argument("--gauge-columns", default=None, metavar="NAMES",
+                   help="the raw gauge columns, comma separated (g0,g1,...) or a prefix (g*)")
+    g.add_argument("--trial-column", default=None, metavar="NAME",
+                   help="a trial per value of this column (default: a trial per file)")
+    g.add_argument("--arm-columns", default=None, metavar="X,Y,Z",
+                   help="the proof mass's moment arm, m, sensor frame (constant per trial; "
+                        "6-DOF needs >= 3 non-collinear arms); also read from CSV known loads")
+    g.add_argument("--mass-column", default=None, metavar="NAME",
+                   help="the proof mass, kg (constant per trial)")
+    g.add_argument("--wrench-columns", default=None, metavar="NAMES",
+                   help="reference wrench: fx,fy,fz[,tx,ty,tz] (N, N·m); required by --method "
+                        "ls, else used for the errors")
+    g.add_argument("--known-force-columns", default="fx,fy,fz", metavar="NAMES",
+                   help="the force columns of a CSV --known-loads file (default fx,fy,fz); its "
+                        "gauge columns are --gauge-columns")
     s = p.add_argument_group("streaming (--stream, docs/insitu.md)")
     s.add_argument("--stream", action="store_true",
                    help="stream the samples in recorded order (partial_fit, 3-DOF, one load) "
@@ -200,14 +229,47 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     json_out = _check_output(args.json_report, args.overwrite, "JSON report")
     if out is not None and json_out is not None and out.resolve() == json_out.resolve():
         raise CLIError("--output and --json-report name the same file.")
+    logs = [is_log(x) for x in args.dataset_ids]
+    log_flags = [f for f, v in (("--gauge-columns", args.gauge_columns),
+                                ("--trial-column", args.trial_column),
+                                ("--arm-columns", args.arm_columns),
+                                ("--mass-column", args.mass_column),
+                                ("--wrench-columns", args.wrench_columns)) if v]
+    if any(logs) and not all(logs):
+        raise CLIError("give either dataset ids or log files (.csv/.npz), not both: "
+                       f"{[x for x, lg in zip(args.dataset_ids, logs, strict=True) if lg]} are "
+                       "logs, the others dataset ids.")
+    if args.degree != 1 and args.method != "ls":
+        raise CLIError("--degree 2 is least squares' quadratic fit: use it with --method ls.")
+    if not any(logs) and log_flags:
+        raise CLIError(f"{', '.join(log_flags)} name columns of log files; the inputs are "
+                       "dataset ids (give .csv/.npz files to read logs).")
     if args.stream:
+        if any(logs):
+            raise CLIError("--stream reads recorded datasets; for logs drop --stream.")
         return _run_stream(args, out, json_out)
-    result = calibrate_datasets(
-        args.dataset_ids, args.method, known_loads=args.known_loads, bias=args.bias,
-        dof=args.dof, data_path=args.data_path, gauge_key=args.gauge_key,
-        reference_error_deg=args.reference_error_deg, mass_error=args.mass_error,
-        seed=args.seed, tool_mass=args.tool_mass, tool_com=args.tool_com,
-        min_torque_excitation=args.min_torque_excitation)
+    if any(logs):
+        if not args.gauge_columns:
+            raise CLIError("log files need --gauge-columns: the raw gauge columns, e.g. "
+                           "--gauge-columns g0,g1,g2,g3,g4,g5,g6,g7 or --gauge-columns 'g*'.")
+        if args.data_path:
+            raise CLIError("--data-path locates datasets; logs are read from the paths given.")
+        columns = LogColumns(gauges=args.gauge_columns, trial=args.trial_column,
+                             arm=args.arm_columns, mass=args.mass_column,
+                             wrench=args.wrench_columns, force=args.known_force_columns)
+        result = calibrate_logs(
+            args.dataset_ids, args.method, columns=columns, known_loads=args.known_loads,
+            bias=args.bias, dof=args.dof, reference_error_deg=args.reference_error_deg,
+            mass_error=args.mass_error, seed=args.seed, tool_mass=args.tool_mass,
+            tool_com=args.tool_com, min_torque_excitation=args.min_torque_excitation,
+            degree=args.degree)
+    else:
+        result = calibrate_datasets(
+            args.dataset_ids, args.method, known_loads=args.known_loads, bias=args.bias,
+            dof=args.dof, data_path=args.data_path, gauge_key=args.gauge_key,
+            reference_error_deg=args.reference_error_deg, mass_error=args.mass_error,
+            seed=args.seed, tool_mass=args.tool_mass, tool_com=args.tool_com,
+            min_torque_excitation=args.min_torque_excitation, degree=args.degree)
     cal = result.calibration
     cal.metadata["tool"] = PROG
     rep = result.to_dict()

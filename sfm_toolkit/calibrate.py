@@ -22,6 +22,7 @@ import os
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -40,7 +41,8 @@ from calibration.trials import (
 )
 from sfm_toolkit.calibrate_report import format_report
 
-__all__ = ["SensorInfo", "CalibrationResult", "load_groups", "calibrate_datasets"]
+__all__ = ["SensorInfo", "CalibrationResult", "load_groups", "calibrate_datasets", "LogColumns",
+           "LogFileError", "calibrate_logs", "is_log", "load_log_groups", "read_log"]
 
 METHOD_NAMES = {"sfm": "shape from motion", "ls": "least squares"}
 
@@ -213,6 +215,7 @@ def calibrate_datasets(
     tool_mass: float | None = None,
     tool_com: Sequence[float] | None = None,
     min_torque_excitation: float = MIN_TORQUE_EXCITATION,
+    degree: int = 1,
 ) -> CalibrationResult:
     """Calibrate the sensor of recorded datasets: ``method`` ``"sfm"`` or ``"ls"``.
 
@@ -222,7 +225,21 @@ def calibrate_datasets(
     / ``mass_error`` / ``seed`` perturb the least-squares reference like a real one.
     ``tool_mass``/``tool_com``: the tool side besides the proof mass (default from the
     environment). ``min_torque_excitation`` (N·m): least squares fits torques from there.
-    Warnings of the fit are caught into ``notes``."""
+    ``degree``: least squares linear (1) or quadratic (2) in the counts. Warnings of the fit
+    are caught into ``notes``."""
+    _check_options(method, known_loads, reference_error_deg, mass_error, min_torque_excitation,
+                   tool_mass, tool_com, degree)
+    groups, sensor, summary = load_groups(dataset_ids, data_path, gauge_key, tool_mass, tool_com)
+    return _fit_groups(groups, sensor, summary, method, known_loads, bias, dof,
+                       reference_error_deg, mass_error, seed, min_torque_excitation,
+                       tool="sfm_toolkit.calibrate_datasets", degree=degree,
+                       tool_from_env=tool_mass is None and tool_com is None)
+
+
+def _check_options(method: str, known_loads: Any, reference_error_deg: float,
+                   mass_error: float, min_torque_excitation: float, tool_mass: float | None,
+                   tool_com: Sequence[float] | None, degree: int) -> None:
+    """The checks shared by :func:`calibrate_datasets` and :func:`calibrate_logs`."""
     if method not in METHOD_NAMES:
         raise CalibrationError(f"method={method!r}; use 'sfm' (shape from motion) or 'ls' "
                                "(least squares against the recorded wrench).")
@@ -236,24 +253,36 @@ def calibrate_datasets(
     if method == "ls" and known_loads is not None:
         raise CalibrationError("known_loads orient shape from motion; method='ls' uses the "
                                "dataset's recorded wrench as its reference.")
+    if degree not in (1, 2) or isinstance(degree, bool):
+        raise CalibrationError(f"degree={degree!r}; use 1 (linear) or 2 (quadratic in the "
+                               "counts, cross terms included).")
     if not mass_error > -1:
         raise CalibrationError(f"mass_error={mass_error} must be > -1 (a fraction, e.g. 0.01).")
     if tool_mass is not None and not (np.isfinite(tool_mass) and tool_mass >= 0):
         raise CalibrationError(f"tool_mass={tool_mass} must be a finite mass >= 0 (kg).")
     if tool_com is not None and (np.shape(tool_com) != (3,) or not np.all(np.isfinite(tool_com))):
         raise CalibrationError("tool_com must be 3 finite numbers (m, sensor frame).")
-    groups, sensor, summary = load_groups(dataset_ids, data_path, gauge_key, tool_mass, tool_com)
-    known = _known(known_loads, groups[0].Z.shape[1])
+
+
+def _fit_groups(groups: list[TrialGroup], sensor: SensorInfo, summary: dict[str, Any],
+                method: str, known_loads: Any, bias: bool, dof: str | int,
+                reference_error_deg: float, mass_error: float, seed: int,
+                min_torque_excitation: float, *, tool: str, degree: int = 1,
+                tool_from_env: bool = True, known_reader: Any = None) -> CalibrationResult:
+    """Fit ``groups`` (shape from motion or least squares) into a :class:`CalibrationResult`;
+    ``known_reader(known_loads, n_gauges)`` reads a known-loads argument (default
+    :func:`_known`)."""
+    known = (known_reader or _known)(known_loads, groups[0].Z.shape[1])
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         if method == "sfm":
             fit = fit_sfm_groups(groups, choose_sfm_dof(groups, dof), bias, known)
         else:
             fit = fit_ls_groups(groups, dof, bias, reference_error_deg, mass_error, seed,
-                                min_torque_excitation)
+                                min_torque_excitation, degree=degree)
     cal = fit.calibration
     cal.metadata.update({
-        "tool": "sfm_toolkit.calibrate_datasets",
+        "tool": tool,
         "datasets": [d["id"] for d in summary["datasets"]],
         "trial_groups": [g.describe() for g in groups],
         "samples": int(sum(g.n for g in groups)),
@@ -269,5 +298,263 @@ def calibrate_datasets(
         errors=ground_truth_errors(cal, groups, sensor.force_range, sensor.torque_range),
         notes=fit.notes + [f"warning: {w.message}" for w in caught],
         datasets=summary["datasets"], saturated_dropped=summary["saturated_dropped"],
-        tool_from_env=tool_mass is None and tool_com is None,
+        tool_from_env=tool_from_env,
         min_torque_excitation=float(min_torque_excitation))
+
+
+# -- real logs: CSV and .npz files ----------------------------------------------------------
+#: File suffixes read as logs (anything else is a dataset id).
+LOG_SUFFIXES = (".csv", ".npz")
+
+
+class LogFileError(CalibrationError):
+    """A CSV or .npz log is missing, malformed, or lacks a column that was named."""
+
+
+def is_log(name: str | os.PathLike) -> bool:
+    """Whether ``name`` is a log file (by its suffix) rather than a dataset id."""
+    return Path(name).suffix.lower() in LOG_SUFFIXES
+
+
+def read_log(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """The columns of a log: a CSV file with a header line of column names (one sample per
+    line, comma separated), or an ``.npz`` whose arrays are columns (``(n,)``, or ``(n, k)``
+    standing for ``k`` columns). Values stay as read (strings for CSV) until a column is used."""
+    path = Path(path)
+    if not path.is_file():
+        raise LogFileError(f"{path}: no such log file (a .csv with a header line, or an .npz).")
+    if path.suffix.lower() == ".npz":
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                cols = {k: np.asarray(npz[k]) for k in npz.files}
+        except (OSError, ValueError) as exc:
+            raise LogFileError(f"{path}: not a readable .npz ({exc}).") from exc
+        lengths = {k: v.shape[0] for k, v in cols.items() if v.ndim in (1, 2)}
+        if not lengths:
+            raise LogFileError(f"{path}: no (n,) or (n, k) arrays to read as columns.")
+        if len(set(lengths.values())) > 1:
+            raise LogFileError(f"{path}: its arrays have different lengths {lengths}; every "
+                               "column needs one value per sample.")
+        return {k: v for k, v in cols.items() if k in lengths}
+    import csv
+
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise LogFileError(f"{path}: cannot read the CSV log ({exc}).") from exc
+    rows = [r for r in rows if r and any(c.strip() for c in r)]
+    if len(rows) < 2:
+        raise LogFileError(f"{path}: needs a header line of column names and at least one "
+                           "sample line.")
+    header = [h.strip() for h in rows[0]]
+    if len(set(header)) != len(header):
+        raise LogFileError(f"{path}: repeated column names in the header {header}.")
+    for i, r in enumerate(rows[1:], start=2):
+        if len(r) != len(header):
+            raise LogFileError(f"{path}: line {i} has {len(r)} values but the header names "
+                               f"{len(header)} columns; repair or drop that line.")
+    data = np.array([[c.strip() for c in r] for r in rows[1:]], dtype=str)
+    return {h: data[:, j] for j, h in enumerate(header)}
+
+
+def _names(spec: str | Sequence[str] | None) -> list[str]:
+    if spec is None:
+        return []
+    if isinstance(spec, str):
+        return [s.strip() for s in spec.split(",") if s.strip()]
+    return [str(s) for s in spec]
+
+
+def log_columns(table: dict[str, np.ndarray], spec: str | Sequence[str], path: Path,
+                option: str) -> tuple[np.ndarray, list[str]]:
+    """The float matrix ``(n, k)`` of the columns ``spec`` names (comma separated; ``name*``
+    matches every column starting with ``name``, in file order; an ``.npz`` array of shape
+    ``(n, k)`` gives its ``k`` columns), and their names."""
+    out, names = [], []
+    for name in _names(spec):
+        if name.endswith("*"):
+            hits = [c for c in table if c.startswith(name[:-1])]
+        else:
+            hits = [name] if name in table else []
+        if not hits:
+            raise LogFileError(
+                f"{path}: no column {name!r} ({option}); its columns are {sorted(table)}. Name "
+                f"the right ones with {option} a,b,c (or a prefix such as g*).")
+        for c in hits:
+            col = table[c]
+            try:
+                values = col.astype(float)
+            except ValueError as exc:
+                bad = next(i for i, v in enumerate(col) if not _is_number(v))
+                raise LogFileError(
+                    f"{path}: column {c!r} ({option}) holds '{col[bad]}' on sample {bad + 1}, "
+                    "not a number; repair or drop that sample.") from exc
+            if not np.all(np.isfinite(values)):
+                bad = np.flatnonzero(~np.isfinite(values.reshape(len(values), -1)).all(axis=1))
+                raise LogFileError(
+                    f"{path}: column {c!r} ({option}) has NaN/inf on sample(s) "
+                    f"{(bad[:5] + 1).tolist()}; drop or repair those samples.")
+            values = values.reshape(len(values), -1)
+            out.append(values)
+            names += [c] if values.shape[1] == 1 else [f"{c}[{j}]" for j in
+                                                       range(values.shape[1])]
+    return np.hstack(out), names
+
+
+def _is_number(v: object) -> bool:
+    try:
+        float(v)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+@dataclass(frozen=True)
+class LogColumns:
+    """Which columns of a log hold what: ``gauges`` the raw counts (required), ``trial`` a
+    column whose values split a file into trials (default: one trial per file), ``arm`` three
+    columns of the proof mass's moment arm (m, sensor frame; constant within a trial),
+    ``mass`` its mass (kg), ``wrench`` 3 (forces) or 6 reference wrench columns (N, N·m) for
+    least squares and for errors, ``force`` the known-loads file's force columns."""
+
+    gauges: str | Sequence[str]
+    trial: str | None = None
+    arm: str | Sequence[str] | None = None
+    mass: str | None = None
+    wrench: str | Sequence[str] | None = None
+    force: str | Sequence[str] = "fx,fy,fz"
+
+
+def _per_trial_constant(values: np.ndarray, path: Path, what: str, label: str,
+                        tol: float) -> np.ndarray:
+    spread = np.ptp(values, axis=0)
+    if np.any(spread > tol):
+        raise LogFileError(
+            f"{path}: {what} changes within {label} (spread {np.round(spread, 6).tolist()}); a "
+            "trial holds one proof mass at one arm: split the file by trial (--trial-column).")
+    return values.mean(axis=0)
+
+
+def load_log_groups(paths: Sequence[str | os.PathLike], columns: LogColumns,
+                    tool_mass: float | None = None, tool_com: Sequence[float] | None = None
+                    ) -> tuple[list[TrialGroup], SensorInfo, dict[str, Any]]:
+    """Trial groups from CSV/.npz logs (:func:`load_groups` for datasets); ``tool_mass`` (kg)
+    at ``tool_com (3,)`` m: the tool side besides the proof mass (default none)."""
+    from calibration.trials import ARM_TOLERANCE
+
+    if not paths:
+        raise TrialSetupError("no log files given; name at least one .csv or .npz log.")
+    summary: dict[str, Any] = {"datasets": [], "saturated_dropped": 0}
+    Zs, Ws, arms, masses, names = [], [], [], [], []
+    n_gauges = None
+    for name in paths:
+        path = Path(name)
+        table = read_log(path)
+        Z, gauge_names = log_columns(table, columns.gauges, path, "--gauge-columns")
+        if n_gauges is not None and Z.shape[1] != n_gauges:
+            raise LogFileError(f"{path}: {Z.shape[1]} gauge columns but the first log has "
+                               f"{n_gauges}; every log must come from the same sensor.")
+        n_gauges = Z.shape[1]
+        W = None
+        if columns.wrench is not None:
+            W, wnames = log_columns(table, columns.wrench, path, "--wrench-columns")
+            if W.shape[1] not in (3, 6):
+                raise LogFileError(f"{path}: --wrench-columns names {len(wnames)} columns "
+                                   f"{wnames}; give 3 forces (fx,fy,fz) or 6 (and tx,ty,tz).")
+            if W.shape[1] == 3:
+                W = np.c_[W, np.zeros_like(W)]
+        A = None
+        if columns.arm is not None:
+            A, anames = log_columns(table, columns.arm, path, "--arm-columns")
+            if A.shape[1] != 3:
+                raise LogFileError(f"{path}: --arm-columns names {anames}; give the 3 columns "
+                                   "of the moment arm (x, y, z in m).")
+        M = None if columns.mass is None else log_columns(table, columns.mass, path,
+                                                           "--mass-column")[0][:, 0]
+        if columns.trial is None:
+            splits = [("", np.arange(Z.shape[0]))]
+        else:
+            if columns.trial not in table:
+                raise LogFileError(f"{path}: no column {columns.trial!r} (--trial-column); its "
+                                   f"columns are {sorted(table)}.")
+            key = np.asarray(table[columns.trial]).astype(str)
+            _, first = np.unique(key, return_index=True)
+            splits = [(f" trial {key[i]}", np.flatnonzero(key == key[i]))
+                      for i in sorted(first)]
+        for label, idx in splits:
+            where = f"trial{label}" if label else "the file"
+            arm = None if A is None else _per_trial_constant(A[idx], path, "the arm", where,
+                                                             ARM_TOLERANCE)
+            mass = None if M is None else float(_per_trial_constant(
+                M[idx, None], path, "the mass", where, 1e-9)[0])
+            Zs.append(Z[idx])
+            Ws.append(None if W is None else W[idx])
+            arms.append(arm)
+            masses.append(mass)
+            names.append(f"log {path}{label}")
+        summary["datasets"].append({"id": str(path), "episodes": len(splits),
+                                    "samples": int(Z.shape[0]), "env_id": "log",
+                                    "kind": "log", "gauge_columns": gauge_names})
+    groups = group_trials(Zs, arms, masses, Ws, names)
+    info = SensorInfo(None, None, {}, tool_mass=float(tool_mass or 0.0),
+                      tool_com=np.zeros(3) if tool_com is None else np.asarray(tool_com, float))
+    set_tool_side(groups, info.tool_mass, info.tool_com)
+    return groups, info, summary
+
+
+def read_known_loads_log(path: str | os.PathLike, columns: LogColumns, n_gauges: int
+                         ) -> KnownLoads:
+    """Known loads from a CSV/.npz log: the same gauge columns, the force columns
+    (``columns.force``) and, when ``columns.arm`` is set, the arm columns; one load a row
+    (average each hold first)."""
+    path = Path(path)
+    table = read_log(path)
+    Z, _ = log_columns(table, columns.gauges, path, "--gauge-columns")
+    F, fnames = log_columns(table, columns.force, path, "--known-force-columns")
+    if F.shape[1] != 3:
+        raise LogFileError(f"{path}: --known-force-columns names {fnames}; give the 3 force "
+                           "columns (N, sensor frame).")
+    arm = None
+    if columns.arm is not None:
+        arm = log_columns(table, columns.arm, path, "--arm-columns")[0]
+    return check_known_loads(Z, F, arm, n_gauges, source=str(path))
+
+
+def calibrate_logs(
+    paths: Sequence[str | os.PathLike],
+    method: str = "sfm",
+    *,
+    columns: LogColumns,
+    known_loads: str | os.PathLike | tuple | None = None,
+    bias: bool = True,
+    dof: str | int = "auto",
+    reference_error_deg: float = 0.0,
+    mass_error: float = 0.0,
+    seed: int = 0,
+    min_torque_excitation: float = MIN_TORQUE_EXCITATION,
+    degree: int = 1,
+    tool_mass: float | None = None,
+    tool_com: Sequence[float] | None = None,
+) -> CalibrationResult:
+    """:func:`calibrate_datasets` for CSV/.npz logs of a real sensor (:class:`LogColumns` says
+    which columns hold what). ``known_loads``: a known-loads ``.npz`` (``Z``, ``F``, ``arm``),
+    a CSV/.npz log with the gauge and ``columns.force`` columns, or ``(Z, F[, arm])``. The
+    trials' 6-DOF arm is the centre of mass of the proof mass and ``tool_mass`` at
+    ``tool_com`` (default: no tool side); ``method="ls"`` needs ``columns.wrench``."""
+    _check_options(method, known_loads, reference_error_deg, mass_error, min_torque_excitation,
+                   tool_mass, tool_com, degree)
+    if method == "ls" and columns.wrench is None:
+        raise LogFileError("--method ls fits against a reference wrench: name its columns with "
+                           "--wrench-columns fx,fy,fz[,tx,ty,tz].")
+    groups, sensor, summary = load_log_groups(paths, columns, tool_mass, tool_com)
+
+    def reader(known: Any, n_gauges: int) -> KnownLoads | None:
+        if isinstance(known, str | os.PathLike) and Path(known).suffix.lower() == ".csv":
+            return read_known_loads_log(known, columns, n_gauges)
+        return _known(known, n_gauges)
+
+    return _fit_groups(groups, sensor, summary, method, known_loads, bias, dof,
+                       reference_error_deg, mass_error, seed, min_torque_excitation,
+                       tool="sfm_toolkit.calibrate_logs", degree=degree, tool_from_env=False,
+                       known_reader=reader)

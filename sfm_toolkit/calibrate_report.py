@@ -16,15 +16,21 @@ def format_report(rep: dict[str, Any], prog: str = "calibrate_datasets") -> str:
     ``rep["output"]``, the file written, when set); ``prog`` opens the first line."""
     lines = [f"{prog}: {rep['method_name']}, bias {'on' if rep['bias'] else 'off'}, "
              f"{rep['dof']}-DOF ({', '.join(rep['axes'])})"]
+    logs = any(ds.get("kind") == "log" for ds in rep["datasets"])
     for ds in rep["datasets"]:
-        lines.append(f"  dataset {ds['id']}: {ds['episodes']} episode(s), {ds['samples']} "
-                     f"samples ({ds['env_id']})")
+        if ds.get("kind") == "log":
+            lines.append(f"  log {ds['id']}: {ds['episodes']} trial(s), {ds['samples']} samples "
+                         f"(gauge columns {', '.join(ds['gauge_columns'])})")
+        else:
+            lines.append(f"  dataset {ds['id']}: {ds['episodes']} episode(s), {ds['samples']} "
+                         f"samples ({ds['env_id']})")
     if rep["saturated_dropped"]:
         lines.append(f"  {rep['saturated_dropped']} saturated sample(s) dropped")
     lines.append(f"  trials by moment arm ({len(rep['groups'])}):")
     for k, g in enumerate(rep["groups"]):
         lines.append(f"    [{k}] {g['describe']}: {g['samples']} samples from "
-                     f"{g['episodes']} episode(s); {g['describe_load']}")
+                     f"{g['episodes']} {'trial' if logs else 'episode'}(s); "
+                     f"{g['describe_load']}")
     lines.append(f"  tool side besides the proof mass: {rep['tool']['mass']:g} kg at "
                  f"{format_vector(rep['tool']['com'])} m" + (" (from the environment's model)"
                                                    if rep['tool']['from_env'] else ""))
@@ -62,10 +68,12 @@ def format_report(rep: dict[str, Any], prog: str = "calibrate_datasets") -> str:
         lines.append(f"note: {note}")
     gt = rep.get("ground_truth")
     if gt is None:
-        lines.append("ground truth: none in the dataset (no 'wrench' info); no errors reported")
+        lines.append("ground truth: none in the logs (no --wrench-columns); no errors reported"
+                     if logs else "ground truth: none in the dataset (no 'wrench' info); no "
+                     "errors reported")
     else:
-        lines.append(f"vs ground truth (recorded true wrench, on the {gt['samples']} calibration "
-                     "samples):")
+        what = "the logs' reference wrench" if logs else "recorded true wrench"
+        lines.append(f"vs ground truth ({what}, on the {gt['samples']} calibration samples):")
         if "frame_free_rmse" in gt:
             pct = gt.get("frame_free_rmse_pct_fs")
             lines.append(f"  frame-free force RMSE {gt['frame_free_rmse']:.4g} N (best rotation/"
