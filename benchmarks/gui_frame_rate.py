@@ -162,7 +162,10 @@ def main() -> None:
     import sfm_envs
 
     if a.smoke:
-        a.envs, a.seconds, a.steps, a.repeats = ["sfm_envs/Wander-v0"], 0.5, 10, 1
+        # one GUI child (the renderer burns CPU as long as its window is open: under load a
+        # child costs 10-20 s of CPU, most of it Mesa's): the smoke run checks that one runs
+        a.envs, a.seconds, a.steps, a.repeats = ["sfm_envs/Wander-v0"], 0.2, 6, 1
+        a.settings = ["new"]
         if shutil.which("Xvfb") is None:
             print("gui_frame_rate --smoke: Xvfb not found on PATH, nothing run (SKIP)")
             return
