@@ -20,6 +20,7 @@ import json
 import os
 import signal
 import sys
+import tempfile
 import threading
 import time
 import warnings
@@ -31,6 +32,7 @@ from typing import Any, TextIO
 import gymnasium as gym
 import numpy as np
 
+from sfm_envs.parallel import TaskError, check_engine, connect_ray, run_tasks
 from sfm_envs.recording.common import (
     LABEL_KEY,
     STATE_KEY,
@@ -41,7 +43,7 @@ from sfm_envs.recording.common import (
 )
 from sfm_envs.recording.envs import SpecOverride, clean_spec, env_attrs, make_env
 from sfm_envs.recording.infos import RecordingContext, make_step_callback
-from sfm_envs.recording.journal import Journal
+from sfm_envs.recording.journal import Journal, write_durably
 from sfm_envs.recording.progress import progress as make_progress
 from sfm_envs.recording.recover import build_dataset, notice
 from sfm_envs.teleop.takeover import ACTOR_KEY, POLICY_ACTION_KEY
@@ -219,6 +221,9 @@ class _Session:
     buf: Any = None
     #: with a policy: the per-step ``actor`` and ``policy_action`` infos of the last action
     takeover: dict[str, Any] | None = None
+    #: a scripted device named by string: ``seed -> device`` (each episode ``k`` gets a device
+    #: seeded ``seed + k``, so it is determined by its own seed, whichever worker records it)
+    remake: Callable[[int], Any] | None = None
 
 
 def record(
@@ -241,6 +246,8 @@ def record(
     description: str | None = None,
     keep_partial: bool = False,
     policy: Any = None,
+    workers: int = 1,
+    ray: str | None = None,
 ) -> RecordSummary:
     """Record ``episodes`` demonstrations of ``env_id`` into the Minari dataset ``dataset_id``.
 
@@ -264,11 +271,25 @@ def record(
     every step then also records ``info["actor"]`` (``"policy"`` or ``"operator"``) and
     ``info["policy_action"]`` (the policy's proposed action), at the reset ``""`` and zeros.
 
+    A scripted device (``device="scripted"``) is made anew for every episode, seeded
+    ``seed + k``, so episode ``k`` depends on its own seed only. ``workers`` > 1 records the
+    episodes on that many local processes, ``ray`` (an address, or ``"local"``) as Ray tasks
+    (:mod:`sfm_envs.parallel`): each episode is sent back to this process and staged at once,
+    and the dataset is the one a serial recording makes, episodes in seed order
+    (:func:`_record_parallel`; scripted devices, or picklable device factories, only).
+
     Raises :class:`RecordingInterrupted` after Ctrl-C or an exception mid-episode, once the
     completed episodes are saved.
     """
     out = stream or sys.stdout
     _check_arguments(dataset_id, episodes, options, env_kwargs)
+    check_engine(workers, ray)
+    if int(workers) > 1 or ray is not None:
+        return _record_parallel(
+            _EpisodeJob(env_id, task, device, 0, int(seed), options, env_kwargs,
+                        max_episode_steps, stochastic, policy),
+            dataset_id, episodes, data_path, overwrite, realtime, progress, out, author,
+            description, workers, ray)
     from sfm_envs.teleop.base import RealtimePacer
 
     with minari_path(data_path):
@@ -292,9 +313,7 @@ def record(
                 interrupted = _record_episodes(s, episodes, seed, options, keep_partial, sigint)
                 _save(s, time.perf_counter() - t0, dataset_id, root, overwrite)
         finally:
-            if s.takeover is not None:
-                s.summary.takeovers = int(s.dev.takeovers)
-                s.summary.operator_steps = int(s.dev.operator_steps)
+            _add_takeovers(s)
             if s.journal is not None:
                 s.journal.release()  # kept on disk if saving failed: sfm-record --recover
             s.env.close()
@@ -352,6 +371,9 @@ def _open_session(env_id: str, task: str | None, device: DeviceSpec, seed: int,
         env.close()
         raise
     s = _Session(env, dev, device_name, callback, ctx, dt, summary)
+    if device == "scripted":
+        s.remake = lambda ep_seed: _make_device(device, raw_env, task, ep_seed, stochastic,
+                                                policy)[0]
     if policy is not None:
         s.takeover = _takeover_info(env, "", np.zeros(env.action_space.shape,
                                                       dtype=env.action_space.dtype))
@@ -386,6 +408,10 @@ def _record_episodes(s: _Session, episodes: int, seed: int, options: dict[str, A
     partial episode then kept or dropped), or ``None``."""
     try:
         for ep in range(int(episodes)):
+            if ep > 0 and s.remake is not None:
+                _add_takeovers(s)
+                _call(s.dev, "close")
+                s.dev = s.remake(int(seed) + ep)
             obs = _start_episode(s, ep, int(seed) + ep, copy.deepcopy(options))
             n = _run_episode(s, ep, obs, sigint)
             _flush_episode(s, n)
@@ -398,6 +424,13 @@ def _record_episodes(s: _Session, episodes: int, seed: int, options: dict[str, A
         if s.bar is not None:
             s.bar.close()
     return None
+
+
+def _add_takeovers(s: _Session) -> None:
+    """Add the device's handovers and operator steps to the summary (with a policy)."""
+    if s.takeover is not None:
+        s.summary.takeovers = (s.summary.takeovers or 0) + int(s.dev.takeovers)
+        s.summary.operator_steps = (s.summary.operator_steps or 0) + int(s.dev.operator_steps)
 
 
 def _start_episode(s: _Session, ep: int, ep_seed: int, ep_options: dict[str, Any] | None) -> Any:
@@ -519,3 +552,132 @@ def _save(s: _Session, seconds: float, dataset_id: str, root: Path, overwrite: b
                 f"{s.journal.path}: run sfm-record --recover --data-path {root}"
             ) from exc
     s.journal.remove()
+
+
+# -- recording on several workers ----------------------------------------------------------------
+@dataclass(frozen=True)
+class _EpisodeJob:
+    """One episode for a worker (plain, picklable data): the environment, the device, the
+    episode's index and seed (``seed`` of the recording + ``episode``), its reset options."""
+
+    env_id: str
+    task: str | None
+    device: DeviceSpec
+    episode: int
+    seed: int
+    options: dict[str, Any] | None
+    env_kwargs: dict[str, Any] | None
+    max_episode_steps: int | None
+    stochastic: bool
+    policy: Any = None
+
+
+def _record_episode(job: _EpisodeJob) -> dict[str, Any]:
+    """Record episode ``job.episode`` in this process (a worker); return its staged ``.npz``
+    file's bytes (what :meth:`Journal.add_episode` writes), its steps and takeover counts."""
+    s = _open_session(job.env_id, job.task, job.device, job.seed, job.stochastic,
+                      job.env_kwargs, job.max_episode_steps,
+                      RecordSummary("", None, 0, 0, 0.0, 0.0), job.policy)
+    try:
+        with tempfile.TemporaryDirectory(prefix="sfm-episode-") as tmp:
+            s.journal = Journal.create(Path(tmp), {})
+            obs = _start_episode(s, job.episode, job.seed, copy.deepcopy(job.options))
+            n = _run_episode(s, job.episode, obs, SigintAtStepBoundary())
+            _flush_episode(s, n)
+            data = s.journal.episode_files()[0].read_bytes()
+            s.journal.remove()
+        _add_takeovers(s)
+    finally:
+        s.env.close()
+        _call(s.dev, "close")
+    return {"npz": data, "steps": n, "takeovers": s.summary.takeovers,
+            "operator_steps": s.summary.operator_steps}
+
+
+def _record_parallel(first: _EpisodeJob, dataset_id: str, episodes: int,
+                     data_path: str | os.PathLike | None, overwrite: bool, realtime: bool,
+                     progress: bool, out: TextIO, author: str, description: str | None,
+                     workers: int, ray: str | None) -> RecordSummary:
+    """:func:`record` with its episodes on ``workers`` processes or Ray: each episode comes back
+    to this process and is staged in the run's journal as ``episode_<k>.npz`` at once (a killed
+    worker loses only its episode; ``sfm-record --recover`` finds the others if this process is
+    killed), then the journal becomes the dataset in seed order, as in a serial recording."""
+    from sfm_envs.teleop import HUMAN_DEVICES
+
+    if (isinstance(first.device, str) and first.device in HUMAN_DEVICES) or realtime:
+        raise ValueError("recording on several workers (--workers N, --ray) needs the scripted "
+                         "device and no --realtime: a person drives one episode at a time "
+                         "(use --workers 1).")
+    if ray is not None:
+        connect_ray(ray)  # an unreachable cluster fails here, before any work
+    with minari_path(data_path):
+        root = datasets_root()
+        _check_free(root, dataset_id, overwrite)
+        left = notice()
+        if left:
+            print(left, file=out, flush=True)
+        s = _open_session(first.env_id, first.task, first.device, first.seed, first.stochastic,
+                          first.env_kwargs, first.max_episode_steps,
+                          RecordSummary(dataset_id, None, 0, 0, 0.0, 0.0, root=root),
+                          first.policy)
+        _call(s.dev, "close")  # the header's device name; each worker makes its own
+        meta = _meta(s, first.env_id, first.task, first.seed, first.options, first.stochastic)
+        engine = f"Ray {ray}" if ray is not None else f"{workers} workers"
+        s.bar = make_progress(episodes, progress, f"{first.env_id} -> {dataset_id} ({engine})")
+        jobs = [_EpisodeJob(**{**first.__dict__, "episode": k, "seed": first.seed + k})
+                for k in range(int(episodes))]
+        t0 = time.perf_counter()
+        interrupted: BaseException | None = None
+        try:
+            s.journal = Journal.create(root, _journal_header(s, dataset_id, episodes, meta,
+                                                             author, description))
+            interrupted = _run_jobs(s, jobs, workers, ray)
+            with SigintAtStepBoundary():
+                _save(s, time.perf_counter() - t0, dataset_id, root, overwrite)
+        finally:
+            if s.journal is not None:
+                s.journal.release()  # kept on disk if saving failed: sfm-record --recover
+            s.env.close()
+        print(s.summary.describe(), file=out, flush=True)
+        if interrupted is not None:
+            raise RecordingInterrupted(s.summary) from interrupted
+        return s.summary
+
+
+def _run_jobs(s: _Session, jobs: list[_EpisodeJob], workers: int,
+              ray: str | None) -> BaseException | None:
+    """Run the episodes, staging each as it arrives; fill in the summary in seed order; return
+    the first failure (a worker's error or death, Ctrl-C here), or ``None``."""
+    done: dict[int, dict[str, Any]] = {}
+
+    def stage(k: int, res: dict[str, Any]) -> None:
+        write_durably(s.journal.path / f"episode_{k:06d}.npz", lambda f: f.write(res["npz"]))
+        done[k] = {key: v for key, v in res.items() if key != "npz"}
+        if s.bar is not None:
+            s.bar.update(1)
+
+    interrupted: BaseException | None = None
+    try:
+        results = run_tasks(_record_episode, jobs, workers=workers, ray=ray,
+                            return_exceptions=True, on_result=stage)
+        failed = [r for r in results if isinstance(r, TaskError)]
+        if failed:
+            interrupted = failed[0]
+            s.summary.interrupted = (f"{len(failed)} of {len(jobs)} episode(s) failed, first "
+                                     f"{str(failed[0]).splitlines()[0]}")
+    except (KeyboardInterrupt, Exception) as exc:
+        interrupted = exc
+        s.summary.interrupted = ("Ctrl-C" if isinstance(exc, KeyboardInterrupt)
+                                 else f"{type(exc).__name__}: {exc}")
+    finally:
+        if s.bar is not None:
+            s.bar.close()
+    for k in sorted(done):
+        s.summary.episodes += 1
+        s.summary.steps += done[k]["steps"]
+        s.summary.episode_steps.append(done[k]["steps"])
+        if done[k]["takeovers"] is not None:
+            s.summary.takeovers = (s.summary.takeovers or 0) + done[k]["takeovers"]
+            s.summary.operator_steps = ((s.summary.operator_steps or 0)
+                                        + done[k]["operator_steps"])
+    return interrupted
