@@ -51,6 +51,7 @@ from pathlib import Path
 from typing import Any
 
 from sfm_cli.errors import run_reporting_errors
+from sfm_envs.parallel import add_engine_arguments
 
 __all__ = ["main", "build_parser", "CLIError"]
 
@@ -175,6 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="write the frames: out.gif, out.mp4 or a directory for PNGs")
     rep.add_argument("--env-kwargs", default=None,
                      help='JSON env settings over the recorded ones, e.g. \'{"surface": "wall"}\'')
+    add_engine_arguments(rep)
     return parser
 
 
@@ -264,7 +266,8 @@ def _replay(args: argparse.Namespace) -> int:
         if not isinstance(kwargs, dict):
             raise CLIError("--env-kwargs must be a JSON object of env settings.")
     print(replay_report(args.env_id, args.library, episodes=args.episodes, seed=args.seed,
-                        env_kwargs=kwargs, render_mode=args.render, video=args.video))
+                        env_kwargs=kwargs, render_mode=args.render, video=args.video,
+                        workers=args.workers, ray=args.ray))
     return 0
 
 

@@ -27,6 +27,7 @@ This module imports nothing of the toolkit, only the standard library (and Ray w
 
 from __future__ import annotations
 
+import argparse
 import multiprocessing as mp
 import os
 import pickle
@@ -37,7 +38,7 @@ from multiprocessing.connection import Connection, wait
 from typing import Any
 
 __all__ = ["run_tasks", "TaskError", "WorkerDied", "RayUnavailable", "check_engine",
-           "RAY_INSTALL"]
+           "connect_ray", "add_engine_arguments", "RAY_INSTALL"]
 
 #: how to get the Ray engine
 RAY_INSTALL = "pip install -c constraints.txt -e '.[ray]'"
@@ -61,8 +62,9 @@ class WorkerDied(TaskError):
     """The worker process running task ``index`` ended without a result (killed, crashed)."""
 
 
-class RayUnavailable(RuntimeError):
-    """Ray is not installed, or the cluster's address cannot be reached."""
+class RayUnavailable(RuntimeError, ValueError):
+    """Ray is not installed, or the cluster's address cannot be reached (a ``ValueError`` too,
+    so the ``sfm-*`` commands report it as bad input: one line, exit 2)."""
 
 
 def _short(task: Any) -> str:
@@ -81,6 +83,17 @@ def check_engine(workers: int, ray: str | None) -> None:
     if ray is not None and not isinstance(ray, str):
         raise ValueError(f"ray={ray!r}: an address ('auto', 'host:port', 'ray://host:port') or "
                          "'local' for a Ray started in this process.")
+
+
+def add_engine_arguments(parser: argparse.ArgumentParser, what: str = "episodes") -> None:
+    """The command lines' ``--workers N`` and ``--ray [ADDRESS]`` (``a.workers``, ``a.ray``)."""
+    parser.add_argument("--workers", type=int, default=1, metavar="N",
+                        help=f"run the {what} on N local worker processes (default 1: one "
+                             "after another in this process); the results do not depend on N")
+    parser.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                        help=f"run the {what} as Ray tasks: on the cluster at ADDRESS ('auto', "
+                             "'host:port', 'ray://host:port'), or on a Ray started here when "
+                             f"no ADDRESS is given (needs the extra: {RAY_INSTALL})")
 
 
 def run_tasks(fn: Callable[[Any], Any], tasks: Sequence[Any], workers: int = 1,

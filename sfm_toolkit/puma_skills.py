@@ -318,13 +318,14 @@ class TaredPolicy:
 
 def replay_report(library: Any, episodes: int = 10, seed: int = 1000,
                   env_kwargs: dict[str, Any] | None = None, render_mode: str | None = None,
-                  video: Any = None) -> str:
+                  video: Any = None, workers: int = 1, ray: str | None = None) -> str:
     """``sfm-skills replay sfm_envs/PumaWrist-v0 skills.json``: successes, force limit, peak
-    force, the share of steps each primitive acted and one line per episode."""
+    force, the share of steps each primitive acted and one line per episode; ``workers`` local
+    processes or ``ray`` (an address) score the episodes in parallel, with the same figures."""
     from sfm_toolkit.skills import replay
 
     summary, used = replay(ENV_ID, library, episodes=episodes, seed=seed, env_kwargs=env_kwargs,
-                           render_mode=render_mode, video=video)
+                           render_mode=render_mode, video=video, workers=workers, ray=ray)
     lines = [summary.describe()]
     if video is not None:
         lines.append(f"wrote {video}")

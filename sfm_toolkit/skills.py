@@ -587,6 +587,8 @@ def replay(
     env_kwargs: dict[str, Any] | None = None,
     render_mode: str | None = None,
     video: str | os.PathLike | None = None,
+    workers: int = 1,
+    ray: str | None = None,
 ) -> tuple[Any, dict[str, float]]:
     """Run a library's gate policy (``PrimitiveLibrary.policy``) on ``episodes`` random starts
     (seeds ``seed, seed + 1, ...``) of ``env_id``. Environment settings default to those the
@@ -595,7 +597,8 @@ def replay(
     episodes' frames (``render_mode="rgb_array"``, every second step). The episodes are scored
     by the environment's skills module (its ``run_policy``: for the PUMA's contact tasks a
     ``puma_skills.ReplaySummary``). Returns the summary and the share of steps each primitive
-    acted."""
+    acted. ``workers`` > 1 (local processes) or ``ray`` (an address, or ``"local"``) replays the
+    episodes in parallel (:func:`_replay_parallel`), with the same figures."""
     from primordial import ObservationSpaceError
 
     mod = skills_module(env_id)
@@ -611,6 +614,11 @@ def replay(
     kwargs = dict(lib.metadata.get("env_kwargs") or {}) \
         if lib.metadata.get("env_id") == env_id else {}
     kwargs.update(env_kwargs or {})
+    if int(workers) > 1 or ray is not None:
+        if video is not None or render_mode is not None:
+            raise SkillsError("a video or a rendered replay runs on one worker: drop "
+                              "--workers/--ray, or the --video/--render.")
+        return _replay_parallel(env_id, lib, int(episodes), int(seed), kwargs, workers, ray)
     writer = None
     if video is not None:
         if render_mode == "human":
@@ -651,6 +659,35 @@ def replay(
     return out, {n: float(u / max(used.sum(), 1)) for n, u in zip(names, used, strict=True)}
 
 
+def _replay_seed(env_id: str, library: Any, env_kwargs: dict[str, Any], seed: int
+                 ) -> tuple[Any, dict[str, float]]:
+    """One episode of :func:`replay` (a worker's task)."""
+    import sfm_envs  # noqa: F401 - registers the environments in a fresh worker
+
+    return replay(env_id, library, episodes=1, seed=seed, env_kwargs=env_kwargs)
+
+
+def _replay_parallel(env_id: str, lib: Any, episodes: int, seed: int, kwargs: dict[str, Any],
+                     workers: int, ray: str | None) -> tuple[Any, dict[str, float]]:
+    """:func:`replay`'s episodes as tasks of :func:`sfm_envs.parallel.run_tasks`, one per seed;
+    the summaries joined in seed order (their ``episodes``), the primitives' shares pooled over
+    the steps (each episode's share times its steps, then over all steps)."""
+    from dataclasses import replace
+    from functools import partial
+
+    from sfm_envs.parallel import run_tasks
+
+    parts = run_tasks(partial(_replay_seed, env_id, lib, kwargs),
+                      list(range(seed, seed + episodes)), workers=workers, ray=ray)
+    steps = [sum(e.steps for e in summary.episodes) for summary, _ in parts]
+    names = list(parts[0][1])
+    counts = {n: sum(round(used[n] * k) for (_, used), k in zip(parts, steps, strict=True))
+              for n in names}
+    total = max(sum(counts.values()), 1)
+    summary = replace(parts[0][0], episodes=[e for p, _ in parts for e in p.episodes])
+    return summary, {n: float(counts[n] / total) for n in names}
+
+
 def replay_report(
     env_id: str,
     library: Any,
@@ -659,9 +696,12 @@ def replay_report(
     env_kwargs: dict[str, Any] | None = None,
     render_mode: str | None = None,
     video: str | os.PathLike | None = None,
+    workers: int = 1,
+    ray: str | None = None,
 ) -> str:
     """``sfm-skills replay``: the library replayed on ``env_id`` and scored by the environment's
-    skills module (``replay_report`` of ``sfm_toolkit/<name>_skills.py``), as text."""
+    skills module (``replay_report`` of ``sfm_toolkit/<name>_skills.py``), as text; ``workers``
+    or ``ray`` for the modules whose ``replay_report`` takes them (the PUMA's)."""
     import sfm_envs  # noqa: F401 - registers the environments
 
     mod = skills_module(env_id)
@@ -674,8 +714,16 @@ def replay_report(
         raise SkillsError(f"{env_id}: no skills module scores it (modules for "
                           f"{sorted(skills_modules())}); replay with run_policy(env, policy, "
                           "seeds) of your own scoring.")
+    engine: dict[str, Any] = {}
+    if int(workers) > 1 or ray is not None:
+        import inspect
+
+        if "workers" not in inspect.signature(mod.replay_report).parameters:
+            raise SkillsError(f"{env_id}: {mod.__name__}.replay_report replays on one worker "
+                              "only; drop --workers/--ray.")
+        engine = {"workers": workers, "ray": ray}
     return mod.replay_report(library, episodes=episodes, seed=seed, env_kwargs=env_kwargs,
-                             render_mode=render_mode, video=video)
+                             render_mode=render_mode, video=video, **engine)
 
 
 # -- transformations -------------------------------------------------------------------------

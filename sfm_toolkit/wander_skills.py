@@ -132,15 +132,29 @@ def run_arena(make: ControllerFactory, arena: int, steps: int, *, deterministic:
 
 
 def evaluate(make: ControllerFactory, arenas: Sequence[int], steps: int, *,
-             deterministic: bool = True) -> tuple[dict[str, float], list[EpisodeMetrics], float]:
-    """:func:`run_arena` in each of ``arenas``: the :func:`summarize` dict, the episodes and the
-    total wall-clock seconds."""
-    episodes, wall = [], 0.0
-    for k in arenas:
-        m, extra = run_arena(make, k, steps, deterministic=deterministic)
-        episodes.append(m)
-        wall += extra["wall_s"]
-    return summarize(episodes), episodes, wall
+             deterministic: bool = True, workers: int = 1, ray: str | None = None
+             ) -> tuple[dict[str, float], list[EpisodeMetrics], float]:
+    """:func:`run_arena` in each of ``arenas``: the :func:`summarize` dict, the episodes (in the
+    order of ``arenas``) and the total wall-clock seconds of the episodes.
+
+    ``workers`` > 1 runs the arenas on that many local processes, ``ray`` (an address, or
+    ``"local"``) as Ray tasks (:func:`sfm_envs.parallel.run_tasks`); ``make`` must then be
+    picklable (a module-level function, a ``functools.partial``, a library's bound
+    ``policy``). Each arena is determined by its seed: the figures do not depend on either."""
+    from functools import partial
+
+    from sfm_envs.parallel import run_tasks
+
+    runs = run_tasks(partial(_arena, make, steps, deterministic), list(arenas),
+                     workers=workers, ray=ray)
+    episodes = [m for m, _ in runs]
+    return summarize(episodes), episodes, float(sum(extra["wall_s"] for _, extra in runs))
+
+
+def _arena(make: ControllerFactory, steps: int, deterministic: bool, arena: int
+           ) -> tuple[EpisodeMetrics, dict[str, Any]]:
+    """:func:`run_arena` with the arena last (a task of :func:`evaluate`)."""
+    return run_arena(make, arena, steps, deterministic=deterministic)
 
 
 class LibraryFeatures:

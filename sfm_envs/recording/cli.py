@@ -8,6 +8,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+from sfm_envs.parallel import RayUnavailable, add_engine_arguments
 from sfm_envs.recording.common import DatasetError
 from sfm_envs.recording.record import RecordingInterrupted, record
 from sfm_envs.recording.recover import recover
@@ -72,6 +73,7 @@ def record_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--recover", action="store_true",
                    help="turn the episodes left by interrupted (killed) runs into datasets")
     p.add_argument("--run", default=None, help="with --recover: only this run id")
+    add_engine_arguments(p)
     a = p.parse_args(argv)
     if a.recover:
         if a.env_id is not None:
@@ -91,6 +93,8 @@ def record_main(argv: Sequence[str] | None = None) -> int:
     if a.operator_style is not None:
         if a.device != "scripted":
             p.error("--operator-style is a scripted operator's style: use --device scripted")
+        if a.workers > 1 or a.ray is not None:
+            p.error("--operator-style records on one worker for now: drop --workers/--ray")
         device, description = _styled_teacher(a)
     try:
         policy = None if a.policy is None else load_policy(
@@ -102,7 +106,7 @@ def record_main(argv: Sequence[str] | None = None) -> int:
                max_episode_steps=a.max_episode_steps,
                options=_json_arg(a.options, "--options"), stochastic=a.stochastic,
                progress=not a.no_progress, keep_partial=a.keep_partial,
-               description=description, policy=policy)
+               description=description, policy=policy, workers=a.workers, ray=a.ray)
     except RecordingInterrupted as exc:
         cause = exc.__cause__
         if isinstance(cause, KeyboardInterrupt):
@@ -113,7 +117,8 @@ def record_main(argv: Sequence[str] | None = None) -> int:
         print(f"sfm-record: recording failed: {type(cause).__name__}: {cause} (completed "
               "episodes were kept, see above)", file=sys.stderr)
         return 1
-    except (DatasetError, ValueError, TypeError, ImportError, RuntimeError) as exc:
+    except (DatasetError, ValueError, TypeError, ImportError, RuntimeError,
+            RayUnavailable) as exc:
         print(f"sfm-record: error: {exc}", file=sys.stderr)
         return 2
     return 0
