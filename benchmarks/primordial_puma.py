@@ -75,7 +75,7 @@ DEPENDS_ON = ["benchmarks/skill_baselines.py", "demos/puma_primitives.py", "prim
               "sfm_toolkit/skills.py", "sfm_toolkit/puma_skills.py",
               "sfm_toolkit/episode_offsets.py", "sfm_envs/envs/puma_wrist.py",
               "sfm_envs/operators", "sfm_envs/sensors.py", "sfm_envs/robots", "sfm_envs/sim.py",
-              "calibration", "demos/calibrate_wrist.py"]
+              "calibration", "sfm_toolkit/wrist_protocol.py"]
 DT = 0.02
 NOISE_COUNTS = 2.0  # the gauges' noise (StrainGaugeSensor default), for the excited dimension
 TOOL = {"payload_mass": 0.5, "payload_offset": [0.0, 0.0, 0.04]}
