@@ -127,14 +127,26 @@ def targets(s: dict[str, Any], t: dict[str, Any]) -> dict[str, bool]:
             "collisions": s["collisions_per_minute"] <= 2.0 * t["collisions_per_minute"]}
 
 
+def _fmt(v: float | None) -> str:
+    return "nan" if v is None else f"{v:.1f}"
+
+
 def report(data: dict[str, Any]) -> None:
+    """The per-demonstration table and the X-of-N count per target (and first, that of an
+    earlier run kept with ``--earlier``)."""
+    if data.get("earlier"):
+        e = data["earlier"]
+        print(f"== earlier run (commit {e['provenance'].get('commit', '?')[:7]}, "
+              f"{e['provenance'].get('date')}) ==")
+        report(e["data"])
+        print("\n== this run ==")
     t = data["teacher"]["summary"]
     print(f"\n{len(data['arenas'])} arenas ({data['arenas'][0]}..{data['arenas'][-1]}) x "
           f"{data['minutes']:g} min; extraction: {data['extraction']}")
     print(f"teacher (default style): coverage {t['coverage']:.3f}, collisions/min "
           f"{t['collisions_per_minute']:.2f}, stalled {100 * t['stalled_fraction']:.2f} %, "
           f"stuck (10 s) {100 * t['stuck_fraction_10s']:.2f} %, escape median "
-          f"{t['escape_median']} s")
+          f"{_fmt(t['escape_median'])} s")
     print(f"{'style':>5} {'cruise':>6} {'delay':>5} {'turn':>5} {'jam s':>5} {'esc':>3} "
           f"{'jam':>3} {'cover':>6} {'coll/min':>8} {'stalled%':>8} {'stuck10%':>8} "
           f"{'esc med':>7}  targets (cov stall stuck coll)")
@@ -146,13 +158,12 @@ def report(data: dict[str, Any]) -> None:
         for k in TARGETS:
             counts[k] += ok[k]
         every_stall5 &= s["stalled_fraction"] <= 0.05
-        med = s["escape_median"]
         marks = " ".join(f"{'met' if ok[k] else 'NOT':>4}" for k in TARGETS)
         print(f"{d['style']:>5} {f['cruise']:>6.2f} {f['delay_steps']:>5d} "
               f"{f['turn_preference']:>5} {f['jam_time']:>5.1f} {d['escapes']:>3d} "
               f"{d['by_jam_rule']:>3d} {s['coverage']:>6.3f} {s['collisions_per_minute']:>8.2f} "
               f"{100 * s['stalled_fraction']:>8.2f} {100 * s['stuck_fraction_10s']:>8.2f} "
-              f"{'nan' if med is None else f'{med:.1f}':>7}  {marks}")
+              f"{_fmt(s['escape_median']):>7}  {marks}")
     n = len(data["demos"])
     print("(esc: escapes in the demonstration, jam: of them started by the jam rule, no flag)")
     lim = {"coverage": f">= {0.8 * t['coverage']:.3f}", "stalled": "<= 2 %",
@@ -185,6 +196,9 @@ def main() -> None:
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--name", default=NAME, help="result name (another for trial runs)")
     p.add_argument("--print", action="store_true", help="print the saved result again")
+    p.add_argument("--earlier", type=Path, default=None,
+                   help="a result JSON of an earlier run (e.g. the previous defaults) to keep "
+                        "in this one, data and provenance, and print first")
     add_arguments(p)
     a = p.parse_args()
     if a.print:
@@ -229,6 +243,11 @@ def main() -> None:
             "wall_s": wall, "workers": a.workers, "load_before": load0,
             "load_after": os.getloadavg()[0],
             "env_steps": len(jobs) * len(arenas) * steps + len(styles) * a.demo_steps}
+    if a.earlier is not None:
+        old = json.loads(a.earlier.read_text())
+        old["data"].pop("stdout", None)
+        old["data"].pop("earlier", None)
+        data["earlier"] = {"data": old["data"], "provenance": old["provenance"]}
     report(data)
     data["stdout"] = cap.stop()
     save_result(a.name, data, DEPENDS_ON, a)
