@@ -58,8 +58,10 @@ def format_report(rep: dict[str, Any], prog: str = "calibrate_datasets") -> str:
             lines.append(f"  known-load alignment rms {diag['alignment_rms']:.3g} N, scale "
                          f"{diag['load_scale']:.4g} N per unit")
     else:
-        lines.append(f"  n={diag['samples']}, rank {diag['rank']}, singular values / σ1 "
-                     f"{format_values(diag['singular_values_rel'])}")
+        quad = diag.get("degree", 1) == 2
+        lines.append(f"  n={diag['samples']}, rank {diag['rank']}"
+                     + (" of the monomials of degree <= 2 (scaled)" if quad else "")
+                     + f", singular values / σ1 {format_values(diag['singular_values_rel'])}")
         lines.append(f"  force direction coverage {diag['direction_coverage']:.3f} (sphere "
                      f"0.333), torque excitation {diag['torque_excitation']:.3g} N·m "
                      f"(6-DOF from {rep['min_torque_excitation']:g}), fit residual rms "

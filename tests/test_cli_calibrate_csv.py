@@ -142,6 +142,7 @@ def test_least_squares_from_an_npz_log_degree_two_on_a_nonlinear_sensor(tmp_path
                              capsys)
         assert code == 0, err
         assert "gauge columns gauges[0], gauges[1]" in out
+        assert ("of the monomials of degree <= 2" in out) == (degree == 2)
         cal = Calibration.load(out_file)
         assert cal.degree == degree and cal.n_outputs == 6
         Wt = np.c_[rng.uniform(-20, 20, (500, 3)), rng.uniform(-2, 2, (500, 3))]
