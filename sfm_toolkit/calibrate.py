@@ -42,7 +42,8 @@ from calibration.trials import (
 from sfm_toolkit.calibrate_report import format_report
 
 __all__ = ["SensorInfo", "CalibrationResult", "load_groups", "calibrate_datasets", "LogColumns",
-           "LogFileError", "calibrate_logs", "is_log", "load_log_groups", "read_log"]
+           "dataset_statistics", "LogFileError", "calibrate_logs", "is_log", "load_log_groups",
+           "read_log"]
 
 METHOD_NAMES = {"sfm": "shape from motion", "ls": "least squares"}
 
@@ -234,6 +235,43 @@ def calibrate_datasets(
                        reference_error_deg, mass_error, seed, min_torque_excitation,
                        tool="sfm_toolkit.calibrate_datasets", degree=degree,
                        tool_from_env=tool_mass is None and tool_com is None)
+
+
+def dataset_statistics(dataset_ids: str | Sequence[str],
+                       data_path: str | os.PathLike | None = None, gauge_key: str = "gauges",
+                       workers: int = 1, ray: str | None = None) -> Any:
+    """The moment statistics (:class:`calibration.streaming.MomentStatistics`, no forgetting)
+    of every unsaturated reading of the datasets, sharded: each dataset's own statistics on a
+    worker (``workers`` local processes, or Ray tasks with ``ray`` an address or ``"local"``,
+    :func:`sfm_envs.parallel.run_tasks`), merged in the order given (sums about a common origin:
+    exact to round-off, and the same whatever the workers or the engine). Solve once with
+    ``ShapeFromMotionCalibrator().merge(stats)``: the streamed linear solution of all the data.
+    On Ray every node must read ``data_path`` (a shared disk) or its own copy of the datasets."""
+    from functools import partial
+
+    from sfm_envs.parallel import run_tasks
+
+    ids = [dataset_ids] if isinstance(dataset_ids, str) else list(dataset_ids)
+    if not ids:
+        raise TrialSetupError("no dataset ids given; name at least one recorded dataset.")
+    parts = run_tasks(partial(_shard_statistics, data_path=data_path, gauge_key=gauge_key),
+                      ids, workers=workers, ray=ray)
+    total = parts[0]
+    for part in parts[1:]:
+        total.merge(part)
+    return total
+
+
+def _shard_statistics(dataset_id: str, data_path: str | os.PathLike | None = None,
+                      gauge_key: str = "gauges") -> Any:
+    """One dataset's :class:`~calibration.streaming.MomentStatistics` (a worker's task)."""
+    from calibration.streaming import MomentStatistics
+
+    groups, _, _ = load_groups([dataset_id], data_path, gauge_key)
+    stats = MomentStatistics(groups[0].Z.shape[1])
+    for g in groups:
+        stats.update(g.Z)
+    return stats
 
 
 def _check_options(method: str, known_loads: Any, reference_error_deg: float,

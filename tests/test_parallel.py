@@ -155,3 +155,27 @@ def test_a_killed_recording_leaves_its_episodes_to_recover(tmp_path: Path) -> No
     # the completed episodes are those of some seeds, in seed order: match each to its own
     matched = [next(k for k, r in enumerate(ref) if _same([g], [r])) for g in got]
     assert matched == sorted(matched)
+
+
+@pytest.mark.slow
+def test_sharded_calibration_statistics_merge_exactly(tmp_path: Path) -> None:
+    """Each dataset's moment statistics on its own worker, merged: the statistics of one
+    stream of all the readings (to round-off), and the same for 1 or 2 workers (bit for bit)."""
+    from calibration.streaming import MomentStatistics
+    from sfm_envs.recording.record import record
+    from sfm_toolkit.calibrate import dataset_statistics, load_groups
+
+    ids = ["test/cal/a-v0", "test/cal/b-v0"]
+    for k, ds in enumerate(ids):
+        record("sfm_envs/PumaWrist-v0", ds, task="calibrate", seed=k, max_episode_steps=300,
+               data_path=tmp_path, progress=False, stream=open(os.devnull, "w"))  # noqa: SIM115
+    two = dataset_statistics(ids, data_path=tmp_path, workers=2)
+    one = dataset_statistics(ids, data_path=tmp_path)
+    assert np.array_equal(one.P, two.P) and one.samples_seen == two.samples_seen
+    whole = MomentStatistics(two.n_gauges)
+    for ds in ids:
+        for g in load_groups([ds], data_path=tmp_path)[0]:
+            whole.update(g.Z)
+    assert whole.samples_seen == two.samples_seen > 500
+    whole = whole.shifted(two.origin)
+    assert np.allclose(two.P, whole.P, rtol=1e-9, atol=1e-9 * np.abs(whole.P).max())
