@@ -32,6 +32,7 @@ BENCHMARKS = [
     ("wander_skill", ["--quiet"], None),
     ("wander_styles", [], None),
     ("wander_corrections", [], None),
+    ("scale_out", [], None),  # --smoke: local processes only (the Ray engine: test_parallel_ray)
     ("gui_frame_rate", [], "Xvfb"),
 ]
 
