@@ -179,3 +179,29 @@ def test_sharded_calibration_statistics_merge_exactly(tmp_path: Path) -> None:
     assert whole.samples_seen == two.samples_seen > 500
     whole = whole.shifted(two.origin)
     assert np.allclose(two.P, whole.P, rtol=1e-9, atol=1e-9 * np.abs(whole.P).max())
+
+
+@pytest.mark.slow
+def test_puma_replay_on_two_workers_prints_the_serial_report(tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture
+                                                               ) -> None:
+    """``sfm-skills replay ... --workers 2``: the same outcomes, primitive shares and lines."""
+    from sfm_cli.skills import main
+    from sfm_envs.recording.record import record
+
+    record("sfm_envs/PumaWrist-v0", "test/par/guarded-v0", task="guarded_move", episodes=6,
+           stochastic=True, data_path=tmp_path, progress=False,
+           stream=open(os.devnull, "w"))  # noqa: SIM115
+    lib = tmp_path / "guarded.json"
+    assert main(["extract", "test/par/guarded-v0", "-o", str(lib), "--use-labels",
+                 "--data-path", str(tmp_path)]) == 0
+    capsys.readouterr()
+    reports = []
+    for extra in ([], ["--workers", "2"]):
+        assert main(["replay", "sfm_envs/PumaWrist-v0", str(lib), "--episodes", "4",
+                     *extra]) == 0
+        reports.append(capsys.readouterr().out)
+    assert reports[0] == reports[1] and reports[0].count("seed 10") == 4
+    assert main(["replay", "sfm_envs/PumaWrist-v0", str(lib), "--workers", "2", "--video",
+                 str(tmp_path / "x.gif")]) == 2
+    assert "runs on one worker" in capsys.readouterr().err
