@@ -99,7 +99,10 @@ def main() -> None:
         train_wall = data["curve"][-1]["train_wall_s"]
         print(f"# resumed at {model.num_timesteps} steps", flush=True)
     else:
-        model = PPO("MultiInputPolicy", venv, seed=args.seed, device="cpu", verbose=0)
+        # smoke: one 64-step rollout and one epoch (SB3's defaults collect 2048 steps and
+        # train 10 epochs on them whatever total_timesteps says)
+        tiny = dict(n_steps=64, batch_size=32, n_epochs=1) if args.smoke else {}
+        model = PPO("MultiInputPolicy", venv, seed=args.seed, device="cpu", verbose=0, **tiny)
         train_wall = 0.0
         t0 = time.perf_counter()
         ref, _, _ = evaluate(lambda env: make_operator(env, "wander", seed=0), args.eval_arenas,
