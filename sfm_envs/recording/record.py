@@ -293,11 +293,7 @@ def record(
     from sfm_envs.teleop.base import RealtimePacer
 
     with minari_path(data_path):
-        root = datasets_root()
-        _check_free(root, dataset_id, overwrite)
-        left = notice()
-        if left:
-            print(left, file=out, flush=True)
+        root = _prepare_root(dataset_id, overwrite, out)
         s = _open_session(env_id, task, device, seed, stochastic, env_kwargs, max_episode_steps,
                           RecordSummary(dataset_id, None, 0, 0, 0.0, 0.0, root=root), policy)
         meta = _meta(s, env_id, task, seed, options, stochastic)
@@ -336,6 +332,17 @@ def _check_arguments(dataset_id: str, episodes: int, options: dict[str, Any] | N
     except (TypeError, ValueError) as exc:
         raise ValueError(f"env_kwargs={env_kwargs!r} must be JSON-serialisable (they are kept in "
                          f"the dataset's env spec): {exc}") from exc
+
+
+def _prepare_root(dataset_id: str, overwrite: bool, out: TextIO) -> Path:
+    """The datasets root (inside ``minari_path``), checked free for ``dataset_id``; the
+    interrupted runs left there are named on ``out``."""
+    root = datasets_root()
+    _check_free(root, dataset_id, overwrite)
+    left = notice()
+    if left:
+        print(left, file=out, flush=True)
+    return root
 
 
 def _check_free(root: Path, dataset_id: str, overwrite: bool) -> None:
@@ -611,11 +618,7 @@ def _record_parallel(first: _EpisodeJob, dataset_id: str, episodes: int,
     if ray is not None:
         connect_ray(ray)  # an unreachable cluster fails here, before any work
     with minari_path(data_path):
-        root = datasets_root()
-        _check_free(root, dataset_id, overwrite)
-        left = notice()
-        if left:
-            print(left, file=out, flush=True)
+        root = _prepare_root(dataset_id, overwrite, out)
         s = _open_session(first.env_id, first.task, first.device, first.seed, first.stochastic,
                           first.env_kwargs, first.max_episode_steps,
                           RecordSummary(dataset_id, None, 0, 0, 0.0, 0.0, root=root),
