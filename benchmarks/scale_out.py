@@ -2,7 +2,7 @@
 
 Records ``--episodes`` scripted Wander-v0 episodes of ``--steps`` steps (``record(workers=)``,
 what ``sfm-record --workers N`` / ``--ray`` runs) and scores a skill (a library extracted from
-the first recorded episode) over ``--arenas`` arenas (``wander_skills.evaluate(workers=)``),
+one demonstration of as many steps) over ``--arenas`` arenas (``wander_skills.evaluate(workers=)``),
 each with 1 and ``--workers`` workers on local processes and on a local Ray started here with
 that many CPUs; checks that every run gives the serial results (the datasets equal observation
 for observation, the same evaluation figures) and prints the speed-ups, which are ratios within
@@ -43,6 +43,18 @@ def record_run(root: Path, name: str, episodes: int, steps: int, workers: int,
     record(ENV, ds, episodes=episodes, seed=0, data_path=root, max_episode_steps=steps,
            progress=False, workers=workers, ray=ray, stream=open(os.devnull, "w"))  # noqa: SIM115
     return ds, time.perf_counter() - t0
+
+
+def demo_skill(root: Path, steps: int) -> Any:
+    """The skill: a library extracted (Wander recipe) from one demonstration of ``steps``
+    steps with the demonstration seed of ``docs/wander_skill.md``."""
+    from sfm_envs.recording.record import record
+    from sfm_toolkit.skills import extract
+    from sfm_toolkit.wander_skills import DEMO_SEED
+
+    record(ENV, "bench/scale-out/demo-v0", seed=DEMO_SEED, data_path=root,
+           max_episode_steps=steps, progress=False, stream=open(os.devnull, "w"))  # noqa: SIM115
+    return extract(["bench/scale-out/demo-v0"], data_path=root).library
 
 
 def same_datasets(root: Path, a: str, b: str) -> bool:
@@ -122,8 +134,8 @@ def run_engine(engine: str, workers: int, a: argparse.Namespace, root: Path,
     out["eval"], out["eval_s"] = evaluate_run(library, a.arenas, a.steps, n, address)
     if engine == "ray":
         ray.shutdown()
-    print(f"{engine:5s} {workers} worker(s): record {out['record_s']:7.1f} s, evaluate "
-          f"{out['eval_s']:7.1f} s", flush=True)
+    print(f"{time.strftime('%H:%M:%S')} {engine:5s} {workers} worker(s): record "
+          f"{out['record_s']:7.1f} s, evaluate {out['eval_s']:7.1f} s", flush=True)
     return out
 
 
@@ -145,11 +157,10 @@ def main() -> None:
         root = Path(tmp)
         runs: dict[str, dict[str, Any]] = {}
         ds1, t1 = record_run(root, "serial", a.episodes, a.steps, 1, None)
-        from sfm_toolkit.skills import extract
-
-        library = extract([ds1], data_path=root).library
+        library = demo_skill(root, a.steps)
         ev1, e1 = evaluate_run(library, a.arenas, a.steps, 1, None)
-        print(f"serial  1 worker  : record {t1:7.1f} s, evaluate {e1:7.1f} s", flush=True)
+        print(f"{time.strftime('%H:%M:%S')} serial 1 worker : record {t1:7.1f} s, evaluate "
+              f"{e1:7.1f} s", flush=True)
         for engine in engines:
             for w in ([1, a.workers] if engine == "ray" else [a.workers]):
                 r = run_engine(engine, w, a, root, library)
