@@ -119,6 +119,7 @@ def _ignore(index: int, result: Any) -> None:
 
 
 def _fail(err: TaskError, out: list[Any], return_exceptions: bool) -> None:
+    """Raise ``err``, or keep it as its task's result (``return_exceptions``)."""
     if not return_exceptions:
         raise err
     out[err.index] = err
@@ -126,6 +127,7 @@ def _fail(err: TaskError, out: list[Any], return_exceptions: bool) -> None:
 
 def _run_serial(fn: Callable[[Any], Any], tasks: list[Any], return_exceptions: bool,
                 where: list[str] | None, on_result: Callable[[int, Any], None]) -> list[Any]:
+    """The tasks one after another in this process (``workers=1``)."""
     out: list[Any] = [None] * len(tasks)
     for i, t in enumerate(tasks):
         if where is not None:
@@ -185,6 +187,8 @@ def _worker_main(conn: Connection, fn: Callable[[Any], Any]) -> None:
 
 def _run_local(fn: Callable[[Any], Any], tasks: list[Any], n: int, return_exceptions: bool,
                where: list[str] | None, on_result: Callable[[int, Any], None]) -> list[Any]:
+    """``n`` spawned workers, each handed the next task as it returns one; a worker that dies
+    fails its task (:class:`WorkerDied`) and the others take the rest."""
     ctx = mp.get_context("spawn")
     out: list[Any] = [None] * len(tasks)
     procs, conns, running = [], [], {}
@@ -301,6 +305,7 @@ def connect_ray(address: str) -> Any:
 
 
 def _ray_task(fn: Callable[[Any], Any], task: Any) -> tuple[Any, str]:
+    """A Ray task: ``fn(task)`` and the id of the node it ran on."""
     import ray
 
     return fn(task), ray.get_runtime_context().get_node_id()
@@ -308,6 +313,8 @@ def _ray_task(fn: Callable[[Any], Any], task: Any) -> tuple[Any, str]:
 
 def _run_ray(fn: Callable[[Any], Any], tasks: list[Any], address: str, return_exceptions: bool,
              where: list[str] | None, on_result: Callable[[int, Any], None]) -> list[Any]:
+    """Every task submitted at once as a Ray task of one CPU (no retries, spread over the
+    nodes), the results taken as they complete; Ctrl-C or a failure cancels the others."""
     ray = connect_ray(address)
     remote = ray.remote(num_cpus=1, max_retries=0, scheduling_strategy="SPREAD")(_ray_task)
     refs = [remote.remote(fn, t) for t in tasks]
