@@ -185,14 +185,21 @@ def main() -> None:
 
 def report(runs: dict[str, dict[str, Any]], a: argparse.Namespace, load0: float,
            load1: float) -> None:
-    """The table of speed-ups and Ray's costs."""
-    print(f"\nspeed-up over serial (load average {load0:.1f} -> {load1:.1f}):")
+    """The speed-ups of 2 workers over 1 on each engine, the checks, and Ray's costs."""
+    print(f"\n{a.workers} workers against 1 (load average {load0:.1f} -> {load1:.1f}):")
     for k, r in runs.items():
-        extra = "" if "record_speedup_vs_ray1" not in r else (
-            f" (vs Ray on 1 CPU: record {r['record_speedup_vs_ray1']:.2f}x, evaluate "
-            f"{r['eval_speedup_vs_ray1']:.2f}x)")
-        print(f"  {k:7s} record {r['record_speedup']:.2f}x, evaluate {r['eval_speedup']:.2f}x"
-              f"{extra}; same dataset {r['same_dataset']}, same figures {r['same_eval']}")
+        if "record_speedup_vs_ray1" in r:
+            ratio = (f"record {r['record_speedup_vs_ray1']:.2f}x, evaluate "
+                     f"{r['eval_speedup_vs_ray1']:.2f}x (Ray {a.workers} CPUs vs Ray 1 CPU); "
+                     f"over serial {r['record_speedup']:.2f}x, {r['eval_speedup']:.2f}x")
+        elif k.startswith("ray"):
+            ratio = (f"Ray on 1 CPU over serial: record {r['record_speedup']:.2f}x, evaluate "
+                     f"{r['eval_speedup']:.2f}x")
+        else:
+            ratio = (f"record {r['record_speedup']:.2f}x, evaluate {r['eval_speedup']:.2f}x "
+                     "(over serial)")
+        print(f"  {k:7s} {ratio}; same dataset {r['same_dataset']}, same figures "
+              f"{r['same_eval']}")
         if "ray_costs" in r:
             c = r["ray_costs"]
             print(f"          Ray start-up {c['init_s']:.1f} s, first task {c['first_task_s']:.2f}"
