@@ -262,10 +262,11 @@ def _run(job: dict[str, Any]) -> dict[str, Any]:
 def report(data: dict[str, Any]) -> None:
     for j in (j for j in data["jobs"] if j["kind"] == "compare"):
         tv = data["teacher_validation"]["summary"]
+        where = [e["arena"] for e in data["teacher_validation"]["episodes"]]
         print(f"\nwhich steps count, style {j['style']} (one session: "
               f"{j['session']['operator_minutes']:.2f} operator min, "
-              f"{j['session']['takeovers']} takeovers), validation arenas 100-111 (teacher: "
-              f"{_line(tv, tv)}):")
+              f"{j['session']['takeovers']} takeovers), validation arenas {where[0]}-{where[-1]}"
+              f" (teacher: {_line(tv, tv)}):")
         for rule, s in j["rules"].items():
             print(f"  {rule:<9} {_line(s, tv)}")
     if "teacher" not in data:
