@@ -25,7 +25,10 @@ WANDER = "sfm_envs/Wander-v0"
 def data(tmp_path_factory: pytest.TempPathFactory):
     root = tmp_path_factory.mktemp("defaults_data")
     common = {"data_path": root, "progress": False, "stochastic": True, "stream": io.StringIO()}
-    record(PUMA, "test/puma-guarded-v0", task="guarded_move", episodes=6, seed=0, **common)
+    # 10 episodes, as tests/test_cli_skills.py: since each episode's scripted operator is seeded
+    # by its own seed (parallel recording), 6 no longer single out the 4-step delay (3: 0.0108,
+    # 4: 0.0109 held-out RMS)
+    record(PUMA, "test/puma-guarded-v0", task="guarded_move", episodes=10, seed=0, **common)
     record(PUMA, "test/puma-calibrate-v0", task="calibrate", episodes=1, seed=0,
            max_episode_steps=50, **common)
     # a 30-s teacher run with escapes (tests/test_wander_skill.py)
