@@ -3,17 +3,22 @@
 1. Record the demonstration with ``sfm-record``'s API: one 5-min episode by the scripted
    teacher (``--stochastic``: its human noise), seed ``DEMO_SEED`` (a new arena; not
    an evaluation arena).
-2. Extract with ``sfm-skills extract`` (its ``main``) and the recipe's options
-   (``sfm_toolkit.wander_skills.WANDER_EXTRACT_ARGS``).
-3. Replay ``PrimitiveLibrary.load(skills.json).policy(env)`` and the teacher from the same start
-   in an arena never seen in the demonstration, and plot both trajectories from above with the
-   stalls and jam onsets marked (``out/wander_skills/trajectories.png``).
-4. Plot PPO's learning curve against the skill's and the teacher's level, from the saved
+2. Extract with ``sfm-skills extract DEMO -o skills.json`` (its ``main``) and no options: the
+   environment's defaults (``sfm_toolkit.wander_skills``), printed first.
+3. Correct: ``sfm-record --policy skills.json --device scripted`` lets the skill drive for
+   ``--correct-minutes`` in an arena of its own while the teacher takes over by its rules (it
+   would escape, or a collision is imminent) and hands back once clear; every step records who
+   acted. Re-extract from both: ``sfm-skills extract DEMO CORRECTIONS -o corrected.json``.
+4. Replay the teacher, the skill and the corrected skill from the same start in an arena never
+   seen in the demonstration or the corrections, and plot the three trajectories from above with
+   the stalls and jam onsets marked (``out/wander_skills/trajectories.png``).
+5. Plot PPO's learning curve against the skill's and the teacher's level, from the saved
    benchmark results (``benchmarks/results/wander_ppo.json`` and ``wander_skill.json``; run
    ``benchmarks/wander_ppo.py`` and ``benchmarks/wander_skill.py`` to make them), as
    ``out/wander_skills/ppo_curve.png``.
 
-Usage: ``python demos/wander_skills.py [--arena 3] [--minutes 2] [--out out/wander_skills]``
+Usage: ``python demos/wander_skills.py [--arena 3] [--minutes 2] [--correct-minutes 2]
+[--out out/wander_skills]``
 """
 
 from __future__ import annotations
@@ -37,12 +42,13 @@ from sfm_envs.envs.wander.arena import generate_arena  # noqa: E402
 from sfm_envs.envs.wander.metrics import episode_metrics  # noqa: E402
 from sfm_envs.operators import make_operator  # noqa: E402
 from sfm_envs.recording import record  # noqa: E402
+from sfm_envs.recording.cli import record_main  # noqa: E402
+from sfm_toolkit.corrections import correction_stats  # noqa: E402
 from sfm_toolkit.wander_skills import (  # noqa: E402
     DEMO_EPISODES,
     DEMO_SEED,
     DEMO_STEPS,
     ENV_ID,
-    WANDER_EXTRACT_ARGS,
     run_arena,
     steps_for_minutes,
 )
@@ -55,6 +61,30 @@ def record_demo(root: Path) -> list[str]:
                seed=DEMO_SEED, data_path=root, max_episode_steps=DEMO_STEPS, stochastic=True,
                overwrite=True, progress=False, stream=quiet)
     return [ds]
+
+
+CORRECTION_SEED = 9500  # the corrections' arena: neither the demonstration's nor an evaluation one
+
+
+def record_corrections(skills: Path, root: Path, minutes: float) -> str:
+    """``sfm-record --policy skills.json --device scripted``: the skill drives, the teacher takes
+    over when it would escape or a collision is imminent."""
+    ds = "sfm/wander/corrections-v0"
+    code = record_main([ENV_ID, "--policy", str(skills), "--device", "scripted", "--stochastic",
+                        "--seed", str(CORRECTION_SEED), "--max-episode-steps",
+                        str(steps_for_minutes(minutes)), "--dataset-id", ds, "--data-path",
+                        str(root), "--overwrite", "--no-progress"])
+    if code:
+        raise SystemExit(code)
+    return ds
+
+
+def extract(ids: list[str], out: Path, root: Path) -> PrimitiveLibrary:
+    """``sfm-skills extract IDS -o OUT`` with the environment's defaults."""
+    code = skills_main(["extract", *ids, "-o", str(out), "--overwrite", "--data-path", str(root)])
+    if code:
+        raise SystemExit(code)
+    return PrimitiveLibrary.load(out)
 
 
 def draw_arena(ax: plt.Axes, arena_seed: int) -> None:
@@ -125,6 +155,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--arena", type=int, default=3)
     parser.add_argument("--minutes", type=float, default=2.0)
+    parser.add_argument("--correct-minutes", type=float, default=2.0)
     parser.add_argument("--out", type=Path, default=Path("out/wander_skills"))
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
@@ -134,21 +165,23 @@ def main() -> None:
     print(f"recorded {DEMO_EPISODES} x {DEMO_STEPS} steps "
           f"({DEMO_EPISODES * DEMO_STEPS * 0.05 / 60:g} min) in {time.perf_counter() - t0:.0f} s")
     skills = args.out / "skills.json"
-    code = skills_main(["extract", *ids, "-o", str(skills), "--overwrite",
-                        *WANDER_EXTRACT_ARGS, "--data-path", str(root)])
-    if code:
-        raise SystemExit(code)
-    lib = PrimitiveLibrary.load(skills)
+    lib = extract(ids, skills, root)
+    corrections = record_corrections(skills, root, args.correct_minutes)
+    st = correction_stats(corrections, root)
+    print(f"corrections: {args.correct_minutes:g} min watched, the teacher drove "
+          f"{st.operator_steps} of {st.steps} steps in {st.takeovers} takeovers")
+    corrected = extract([*ids, corrections], args.out / "corrected.json", root)
     steps = steps_for_minutes(args.minutes)
     runs = {}
     for name, make, det in [
         ("teacher", lambda env: make_operator(env, "wander", seed=args.arena), False),
         ("skill", lambda env: lib.policy(env), True),
+        ("corrected skill", lambda env: corrected.policy(env), True),
     ]:
         m, extra = run_arena(make, args.arena, steps, deterministic=det, keep_trajectory=True)
         runs[name] = {"metrics": episode_metrics(extra["xy"], extra["stalled"], 0.05,
                                                  m.collisions, m.coverage), **extra}
-        print(f"{name:<8} coverage {m.coverage:.3f}, collisions/min "
+        print(f"{name:<15} coverage {m.coverage:.3f}, collisions/min "
               f"{m.collisions_per_minute:.2f}, stalled {m.stalled_fraction:.3f}, stuck "
               f"{m.stuck_fraction:.3f}, jams {m.n_jams}")
     plot_trajectories(runs, args.arena, args.out / "trajectories.png")
