@@ -7,17 +7,14 @@ Python); the staged episodes are turned into real Minari datasets and replayed e
 from __future__ import annotations
 
 import io
-import os
 import re
-import signal
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import minari
 import numpy as np
 import pytest
+from killed_recording import record_until_killed
 
 from sfm_envs.recording import (
     RecordingInterrupted,
@@ -37,35 +34,10 @@ DS = "test/wander/killed-v0"
 
 def _record_until_killed(root: Path, seed: int, k: int, tmp_path: Path) -> tuple[str, int]:
     """Start ``sfm-record``; SIGKILL it once ``k`` episodes are staged. (run id, staged)."""
-    before = set(staging_root(root).glob("*")) if staging_root(root).exists() else set()
-    log = open(tmp_path / f"record-{seed}.log", "w+")  # noqa: SIM115 - read after the kill
-    proc = subprocess.Popen(
+    (run,) = record_until_killed(
         [str(Path(sys.executable).parent / "sfm-record"), WANDER, "--episodes", "50",
          "--seed", str(seed), "--max-episode-steps", str(STEPS), "--dataset-id", DS,
-         "--data-path", str(root)],
-        stdout=log, stderr=subprocess.STDOUT,
-    )
-    try:
-        deadline = time.monotonic() + 120
-        while True:
-            runs = set(staging_root(root).glob("*")) - before if staging_root(root).exists() \
-                else set()
-            staged = [f for r in runs for f in r.glob("episode_*.npz")]
-            if len(staged) >= k:
-                break
-            if proc.poll() is not None:
-                log.seek(0)
-                pytest.fail(f"sfm-record ended (code {proc.returncode}) before {k} episodes "
-                            f"were staged:\n{log.read()}")
-            assert time.monotonic() < deadline, "no staged episodes within 120 s"
-            time.sleep(0.05)
-        os.kill(proc.pid, signal.SIGKILL)
-        assert proc.wait(timeout=30) == -signal.SIGKILL
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        log.close()
-    (run,) = runs
+         "--data-path", str(root)], root, k, tmp_path / f"record-{seed}.log")
     return run.name, len(list(run.glob("episode_*.npz")))
 
 

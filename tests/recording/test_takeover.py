@@ -21,15 +21,14 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from killed_recording import record_until_killed
 
 from sfm_envs.operators import make_naive_controller, make_operator
 from sfm_envs.recording import load_dataset, record, recover
@@ -184,28 +183,12 @@ def test_sigkill_mid_episode_keeps_completed_takeover_episodes(tmp_path):
     (tmp_path / "naive_loader.py").write_text(LOADER)
     (tmp_path / "naive.policy").write_text("naive")
     ds_id = "test/wander/killed-takeover-v0"
-    log = open(tmp_path / "record.log", "w+")  # noqa: SIM115 - read after the kill
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), *sys.path]))
-    proc = subprocess.Popen(
+    record_until_killed(
         [str(BIN / "sfm-record"), WANDER, "--policy", str(tmp_path / "naive.policy"),
          "--policy-loader", "naive_loader:load", "--episodes", "50", "--seed", "3",
          "--max-episode-steps", "150", "--dataset-id", ds_id, "--data-path", str(root)],
-        stdout=log, stderr=subprocess.STDOUT, env=env)
-    try:
-        deadline = time.monotonic() + 300
-        while not list(staging_root(root).glob("*/episode_*.npz"))[1:] if \
-                staging_root(root).exists() else True:
-            if proc.poll() is not None:
-                log.seek(0)
-                pytest.fail(f"sfm-record ended (code {proc.returncode}):\n{log.read()}")
-            assert time.monotonic() < deadline, "no 2 staged episodes within 300 s"
-            time.sleep(0.05)
-        os.kill(proc.pid, signal.SIGKILL)
-        assert proc.wait(timeout=30) == -signal.SIGKILL
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        log.close()
+        root, 2, tmp_path / "record.log", timeout=300, env=env)
     staged = len(list(staging_root(root).glob("*/episode_*.npz")))
     recover(data_path=root, dataset_id=ds_id)
     ds, _ = _episode(root, ds_id)
