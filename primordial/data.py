@@ -234,14 +234,21 @@ def robust_scale(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-channel spread ``σ_j (d,)`` and a constant-channel mask ``(d,)`` of ``X (n, d)``.
 
     ``σ_j = 1.4826 MAD_j`` (the standard deviation for Gaussian data, robust to outliers and to
-    the heavy tails of a channel that is quiet most of the time); the standard deviation when the
-    MAD is zero (quantised channels); ``1`` for a constant channel, so dividing by it is harmless
-    (its centred values are zero). Positively homogeneous: ``X_j -> c X_j`` gives ``c σ_j``.
+    the heavy tails of a channel that is quiet most of the time); the standard deviation ``s_j``
+    when the MAD is not resolved: below ``ε₃₂ max_t |X_tj - med_j|`` (``ε₃₂`` the float32
+    resolution observations are recorded at). That covers quantised channels (MAD zero) and
+    channels that sit at one value more than half the time but only up to a decayed tail, such as
+    an exponential trace of a rare event, whose MAD is that tail (1e-130 measured): dividing by it
+    would set the rest of the channel at 1e130 and the gate's covariances overflow. ``1`` for a
+    constant channel, so dividing by it is harmless (its centred values are zero). Positively
+    homogeneous: ``X_j -> c X_j`` gives ``c σ_j``.
     """
     med = np.median(X, axis=0)
-    mad = 1.4826 * np.median(np.abs(X - med), axis=0)
+    dev = np.abs(X - med)
+    mad = 1.4826 * np.median(dev, axis=0)
     std = X.std(axis=0)
-    scale = np.where(mad > 0, mad, std)
+    resolved = mad > np.finfo(np.float32).eps * dev.max(axis=0, initial=0.0)
+    scale = np.where(resolved, mad, std)
     constant = scale <= CONSTANT_RTOL * np.maximum(np.abs(med), np.finfo(float).tiny)
     constant |= scale == 0
     return np.where(constant, 1.0, scale), constant

@@ -106,6 +106,11 @@ class SkillExtractor:
         axes (:class:`primordial.envelope.ActionEnvelope`), so where its linear map
         extrapolates it does not command what the operator never did (a range-driven cruise
         that would stop dead in a corner keeps the operator's slowest creep).
+    gate_durations: ``None`` (default) or a factor ``f >= 1``: the gate hands a primitive over
+        to its demonstrated successor once it has run ``f`` times its longest demonstrated run,
+        and does not return to it before the successor's shortest run
+        (:mod:`primordial.gate`: duration limits), e.g. a skill backing into a wall behind it
+        with the bumper still pressed turns, as its demonstrator did, instead of pushing on.
 
     Fitted attributes
     -----------------
@@ -134,6 +139,7 @@ class SkillExtractor:
         fit: str = "tls",
         ridge: float = RIDGE,
         action_envelope: float | None = None,
+        gate_durations: float | None = None,
     ) -> None:
         self.obs_keys = obs_keys
         self.lags = lags
@@ -149,6 +155,7 @@ class SkillExtractor:
         self.fit_method = fit
         self.ridge = ridge
         self.action_envelope = action_envelope
+        self.gate_durations = gate_durations
 
     def fit(self, observations: Any, actions: Any = None,
             labels: Sequence[Any] | None = None) -> SkillExtractor:
@@ -247,7 +254,8 @@ class SkillExtractor:
         tau = novelty_thresholds(own, zp, k, window, self.novelty_quantile)
         nov_pen, nov_evidence = calibrate_novelty_penalty(
             [o / tau[z] for o, z in zip(own, zp, strict=True)], penalty / d_a)
-        gate = (ObservationGate.fit([F for F, _, _ in pieces], zp, k, f_scale, gate_cols)
+        gate = (ObservationGate.fit([F for F, _, _ in pieces], zp, k, f_scale, gate_cols,
+                                    duration_factor=self.gate_durations)
                 if k > 1 else None)
         self.library_ = PrimitiveLibrary(
             prims, obs_keys=None if keys is None else list(keys), obs_dims=dims, lags=lags,
@@ -256,7 +264,8 @@ class SkillExtractor:
             metadata={"n_steps": n_total, "n_sequences": len(S_list),
                       "supervised": given is not None, "rank": self.rank,
                       "gate_keys": None if self.gate_keys is None else list(self.gate_keys),
-                      "fit": fit_kind, "ridge": ridge, "action_envelope": envelope_q},
+                      "fit": fit_kind, "ridge": ridge, "action_envelope": envelope_q,
+                      "gate_durations": self.gate_durations},
         )
         self.labels_ = z_list
         self.diagnostics_ = {
@@ -347,11 +356,17 @@ def _demonstrations(observations: Any, actions: Any, obs_keys: Sequence[str] | N
 def _mapped_features(fmap: FeatureMap, S_in: Sequence[np.ndarray], lags: Sequence[int]
                      ) -> tuple[list[np.ndarray], np.ndarray, list[int] | None]:
     """``([Φ_i (T_i, d_f)], σ_φ (d_f,), primitive columns or None = all)``: step features ``X``
-    scaled per column (the same ``σ`` at every delay), traces ``Y`` per column."""
+    scaled per column (the same ``σ`` at every delay), each trace by its input's ``σ``.
+
+    A trace has unit DC gain, so it is in its input's units and takes its input's spread: its
+    own robust spread would be that of its decayed tail when the input is a rare event (a trace
+    of a bump 700 steps ago at τ = 40 is 2e-8; measured: MAD 1e-130 on a 5-min Wander
+    demonstration), which makes the gate's scaled features 1e130."""
     X = [fmap.step_features(S) for S in S_in]
     Y = [fmap.trace_features(S) for S in S_in]
     x_scale = robust_scale(np.concatenate(X))[0]
-    y_scale = robust_scale(np.concatenate(Y))[0] if fmap.d_y else np.zeros(0)
+    y_scale = (robust_scale(np.concatenate([fmap.trace_inputs(S) for S in S_in]))[0]
+               if fmap.d_y else np.zeros(0))
     f_scale = np.concatenate([np.tile(x_scale, len(lags)), y_scale])
     F = [np.concatenate([delay_embed(x, lags), y], axis=1) for x, y in zip(X, Y, strict=True)]
     cols = fmap.primitive_columns(lags)

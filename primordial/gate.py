@@ -16,6 +16,21 @@ within sequences) and initial probabilities ``π⁰_k = (N⁰_k + 1) / (n_seq + 
 sequences that start with ``k``): the posterior means under a uniform Dirichlet prior. A
 demonstration that always runs ``guarded move -> accommodate`` gives a nearly left-to-right
 ``A`` and ``π⁰`` nearly certain of the first primitive.
+
+Duration limits (optional: ``max_duration L``, ``min_duration l`` ``(K,)`` steps, 0 = none)
+act on the choice, not on the filter (:meth:`ObservationGate.choose`, what the policy runs).
+The choice is the most probable primitive, except that a primitive ``p`` that has run ``L_p``
+steps is handed over to ``argmax_(j != p) A_pj P(z_t = j | φ_≤t)`` (the demonstrated
+successor the features favour), and that the gate then does not return to ``p`` before the
+successor has run its ``l``. ``ObservationGate.fit(duration_factor=f)`` sets ``L_k = ceil(f ·
+longest training run of k)`` and ``l_k`` = the shortest training run of ``k`` that neither
+starts nor ends a sequence. The demonstrator's timing then bounds what the features cannot: a
+skill backing into a wall behind it (the bumper pressed, so its features keep saying "back
+up"), or turning in place against one, goes on once it has done so longer than the
+demonstrator ever did, instead of pushing for ever. The minimum only closes the way back: a
+successor that meets a new contact may still hand over to the third primitive at once (a
+minimum on every primitive kept a cruise running into a wall for its 12 s; measured on
+Wander). The filtered posteriors (recognition, :meth:`filter`) are the chain's, limits or not.
 """
 
 from __future__ import annotations
@@ -40,13 +55,15 @@ class ObservationGate:
     int or ``None`` (the columns of ``φ (d_f,)`` the gate reads; ``None``: all, ``d_g = d_f``,
     as in files without the field), ``transitions (K, K)``
     (``A``, rows sum to 1) and ``initial (K,)`` (``π⁰``) of the training label process; both
-    default (older files) to the sticky chain ``ρ`` started from the prior.
+    default (older files) to the sticky chain ``ρ`` started from the prior; ``min_duration
+    l (K,)``, ``max_duration L (K,)`` int steps (module docstring; 0 or ``None``: no limit).
     """
 
     def __init__(self, means: np.ndarray, covs: np.ndarray, log_prior: np.ndarray,
                  stay: float, scale: np.ndarray, transitions: np.ndarray | None = None,
-                 initial: np.ndarray | None = None, features: Sequence[int] | None = None
-                 ) -> None:
+                 initial: np.ndarray | None = None, features: Sequence[int] | None = None,
+                 min_duration: Sequence[int] | None = None,
+                 max_duration: Sequence[int] | None = None) -> None:
         self.means = np.asarray(means, dtype=np.float64)
         self.features = None if features is None else np.asarray(features, dtype=int).reshape(-1)
         if self.features is not None and (self.features.shape != (self.means.shape[1],)
@@ -73,11 +90,18 @@ class ObservationGate:
         if self.transitions.shape != (k, k) or self.initial.shape != (k,):
             raise ValueError(f"transitions {self.transitions.shape} / initial "
                              f"{self.initial.shape}: expected ({k}, {k}) / ({k},).")
+        self.min_duration = _steps(min_duration, k, "min_duration")
+        self.max_duration = _steps(max_duration, k, "max_duration")
+        if np.any((self.max_duration > 0) & (self.max_duration < self.min_duration)):
+            raise ValueError(f"max_duration {self.max_duration.tolist()} below min_duration "
+                             f"{self.min_duration.tolist()}; refit the gate.")
         if (np.any(self.transitions <= 0) or np.any(self.initial <= 0)
                 or not np.allclose(self.transitions.sum(1), 1.0)
                 or not np.isclose(self.initial.sum(), 1.0)):
             raise ValueError("transitions rows and initial must be positive probabilities "
                              "summing to 1; refit the gate (ObservationGate.fit).")
+        off = self.transitions * (1.0 - np.eye(k))
+        self._successor = np.log(np.maximum(off, 1e-300)) if k > 1 else np.zeros((1, 1))
 
     @property
     def n_primitives(self) -> int:
@@ -85,10 +109,12 @@ class ObservationGate:
 
     @classmethod
     def fit(cls, features: Sequence[np.ndarray], labels: Sequence[np.ndarray], n_primitives: int,
-            scale: np.ndarray, columns: Sequence[int] | None = None) -> ObservationGate:
+            scale: np.ndarray, columns: Sequence[int] | None = None,
+            duration_factor: float | None = None) -> ObservationGate:
         """Fit on raw features ``[Φ_i (T_i, d_f)]`` with training labels ``[z_i (T_i,)]`` and
         divisors ``scale (d_f,)``; ``columns``: the feature columns ``J`` the gate reads
-        (``None``: all)."""
+        (``None``: all); ``duration_factor`` ``f``: duration limits ``L_k = ceil(f · longest
+        run of k)`` and ``l_k`` its shortest inner run (module docstring; ``None``: none)."""
         cols = None if columns is None else np.asarray(columns, dtype=int).reshape(-1)
         scale = np.asarray(scale, dtype=np.float64)
         U = np.concatenate(features) / scale
@@ -117,7 +143,16 @@ class ObservationGate:
         stay = float(np.clip(1.0 - (n_switch + 1) / z.size, 0.5, 0.999))
         prior = (counts + 1.0) / (counts.sum() + n_primitives)
         trans, init = label_process(labels, n_primitives)
-        return cls(means, covs, np.log(prior), stay, scale, trans, init, cols)
+        shortest = longest = None
+        if duration_factor is not None:
+            f = float(duration_factor)
+            if not np.isfinite(f) or f < 1.0:
+                raise ValueError(f"duration_factor={duration_factor!r}: a number >= 1 (times the "
+                                 "longest demonstrated run), or None for no limit.")
+            shortest, most = run_lengths(labels, n_primitives)
+            longest = np.ceil(f * most).astype(int)
+        return cls(means, covs, np.log(prior), stay, scale, trans, init, cols, shortest,
+                   longest)
 
     def log_likelihood(self, F: np.ndarray) -> np.ndarray:
         """``log N(u_t; μ_k, Σ_k)`` ``(T, K)`` for raw features ``F (T, d_f)``."""
@@ -135,16 +170,54 @@ class ObservationGate:
         """``log α_(-1) (K,)``: the prior, before any observation."""
         return self.log_prior.copy()
 
-    def step(self, log_alpha: np.ndarray | None, F: np.ndarray) -> np.ndarray:
-        """One filter step for a batch: ``log α (B, K)`` from the previous ``(B, K)`` (``None``
-        = episode start: the prior) and features ``F (B, d_f)``."""
+    def step(self, state: np.ndarray | None, F: np.ndarray,
+             start: np.ndarray | None = None) -> np.ndarray:
+        """One filter step for a batch: the state after features ``F (B, d_f)`` from the one
+        before (``None``: episode start, the prior; ``start (B,)`` bool: restart those rows).
+        The state is ``log α (B, K)``; :meth:`posterior` reads it."""
         ll = self.log_likelihood(F)
-        if log_alpha is None:
+        if state is not None and start is not None and np.any(start):
+            state = state.copy()
+            state[np.asarray(start, dtype=bool)] = self.log_prior
+        if state is None:
             pred = np.broadcast_to(self.log_prior, ll.shape)
         else:
-            pred = logsumexp(log_alpha[:, :, None] + self._logP[None], axis=1)
+            pred = logsumexp(state[:, :, None] + self._logP[None], axis=1)
         a = pred + ll
         return a - logsumexp(a, axis=1, keepdims=True)
+
+    def posterior(self, state: np.ndarray) -> np.ndarray:
+        """``P(z_t | φ_≤t) (B, K)`` of a :meth:`step` state."""
+        return np.exp(state)
+
+    def choose(self, log_post: np.ndarray, state: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """The primitive to run ``z (B,)`` and the choice state ``(B, 3)`` int for the next
+        step, from the filter's ``log P(z_t | φ_≤t) (B, K)`` (a :meth:`step` state) and the
+        choice state of ``t - 1`` (``None``: an episode start; a row with ``z = -1``: that
+        environment starts). A state row is ``(z, steps z has run, the primitive z was handed
+        over from at a limit or -1)``. Without duration limits: the most probable primitive
+        (module docstring)."""
+        z = np.argmax(log_post, axis=1)
+        fresh = np.stack([z, np.ones_like(z), np.full_like(z, -1)], axis=1)
+        if state is None or not self.max_duration.any():
+            return z, fresh
+        p, c, banned = (np.asarray(state)[:, i] for i in range(3))
+        going = p >= 0
+        q = np.where(going, p, 0)
+        over = going & (self.max_duration[q] > 0) & (c >= self.max_duration[q])
+        # after a hand-over, not back to where it came from within the successor's shortest run
+        ban = going & ~over & (banned >= 0) & (c < self.min_duration[q])
+        if np.any(ban):
+            lp = log_post[ban].copy()
+            lp[np.arange(lp.shape[0]), banned[ban]] = -np.inf
+            z[ban] = np.argmax(lp, axis=1)
+        if np.any(over):
+            z[over] = np.argmax(self._successor[q[over]] + log_post[over], axis=1)
+        same = going & ~over & (z == q)
+        out = np.stack([z, np.where(same, c + 1, 1),
+                        np.where(over, q, np.where(same, banned, -1))], axis=1)
+        return z, out
 
     def filter(self, F: np.ndarray) -> np.ndarray:
         """Filtered posteriors ``P(z_t | φ_≤t) (T, K)`` of one sequence ``F (T, d_f)``."""
@@ -169,12 +242,45 @@ class ObservationGate:
                 "log_prior": self.log_prior.tolist(), "stay": self.stay,
                 "scale": self.scale.tolist(), "transitions": self.transitions.tolist(),
                 "initial": self.initial.tolist(),
-                "features": None if self.features is None else self.features.tolist()}
+                "features": None if self.features is None else self.features.tolist(),
+                "min_duration": self.min_duration.tolist() if self.min_duration.any() else None,
+                "max_duration": self.max_duration.tolist() if self.max_duration.any() else None}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> ObservationGate:
         return cls(d["means"], d["covs"], d["log_prior"], d["stay"], d["scale"],
-                   d.get("transitions"), d.get("initial"), d.get("features"))
+                   d.get("transitions"), d.get("initial"), d.get("features"),
+                   d.get("min_duration"), d.get("max_duration"))
+
+
+def _steps(v: Sequence[int] | None, k: int, name: str) -> np.ndarray:
+    """``(k,)`` whole non-negative numbers of steps (``None``: zeros)."""
+    a = np.zeros(k) if v is None else np.asarray(v, dtype=np.float64)
+    if a.shape != (k,) or np.any(a < 0) or np.any(a != np.round(a)):
+        raise ValueError(f"{name} {np.asarray(v).tolist()}: expected {k} non-negative whole "
+                         "numbers of steps (0: no limit).")
+    return a.astype(int)
+
+
+def run_lengths(labels: Sequence[np.ndarray], n_primitives: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """``(K,)`` the shortest run of each label that neither starts nor ends its sequence (a
+    cut run says nothing of how short it can be) and ``(K,)`` the longest run, over the
+    sequences ``[z_i (T_i,)]`` (0: none)."""
+    k = int(n_primitives)
+    short = np.full(k, np.iinfo(int).max)
+    long_ = np.zeros(k, dtype=int)
+    for z in labels:
+        z = np.asarray(z, dtype=int)
+        if z.size == 0:
+            continue
+        edges = np.flatnonzero(np.diff(z)) + 1
+        starts, ends = np.r_[0, edges], np.r_[edges, z.size]
+        for a, b in zip(starts, ends, strict=True):
+            long_[z[a]] = max(long_[z[a]], int(b - a))
+            if a > 0 and b < z.size:
+                short[z[a]] = min(short[z[a]], int(b - a))
+    return np.where(short == np.iinfo(int).max, 0, short), long_
 
 
 def label_process(labels: Sequence[np.ndarray], n_primitives: int

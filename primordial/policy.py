@@ -58,6 +58,7 @@ class LibraryPolicy:
         d_in = library.d_s if library.input_dims is None else sum(library.input_dims)
         self._features = OnlineFeatures(library.feature_map, library.lags, d_in)
         self._alpha: np.ndarray | None = None
+        self._choice: np.ndarray | None = None  # (B, 3) ObservationGate.choose's state
         self.last_primitive = np.zeros(0, dtype=int)
 
     def _check_observation_space(self, space: Any) -> None:
@@ -131,6 +132,7 @@ class LibraryPolicy:
         """Forget the history, the traces and the gate state of every environment."""
         self._features.reset()
         self._alpha = None
+        self._choice = None
 
     def features(self, obs: Any, episode_start: Any = None) -> tuple[np.ndarray, np.ndarray]:
         """One step of the library's features: ``(Φ (B, d_f), starts (B,) bool)`` for a
@@ -155,11 +157,12 @@ class LibraryPolicy:
             prev = self._alpha
             if prev is not None and prev.shape[0] != B:
                 prev = None
-            if prev is not None and start.any():
-                prev = prev.copy()
-                prev[start] = gate.log_prior
-            self._alpha = gate.step(prev, F)
-            z = np.argmax(self._alpha, axis=1)
+            self._alpha = gate.step(prev, F, start)
+            chosen = None if prev is None else self._choice
+            if chosen is not None and np.any(start):
+                chosen = chosen.copy()
+                chosen[start, 0] = -1
+            z, self._choice = gate.choose(self._alpha, chosen)
         A = np.empty((B, lib.d_a))
         for k in np.unique(z):
             m = z == k

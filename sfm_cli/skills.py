@@ -7,7 +7,8 @@
                [--overwrite] [--data-path DIR]
                [--fit tls|ls] [--ridge LAMBDA] [--rank R|full] [--gate-keys K1,trace:K2,...]
                [--hinges KEY:K1,K2,...[;KEY:...]] [--traces KEY:T1,T2,...[;KEY:...]]
-               [--action-envelope Q] [--correction-steps operator|approved|all]
+               [--action-envelope Q] [--gate-durations F]
+               [--correction-steps operator|approved|all]
     sfm-skills recognize DATASET_ID skills.json [--data-path DIR]
     sfm-skills replay ENV_ID skills.json [--episodes N] [--seed S] [--render human|rgb_array]
                [--video out.gif] [--env-kwargs JSON]
@@ -26,7 +27,9 @@ constants (steps; a key outside ``--obs-keys`` is traced for the gate only); bot
 ``;``-separated. ``--fit ls`` fits each primitive by ridge least squares (``--ridge``, default
 1e-3) instead of TLS; ``--rank`` fixes the TLS rank; ``--gate-keys`` the keys the gate reads
 (``trace:KEY`` for a key's traces); ``--action-envelope 0.01`` keeps each primitive's actions
-within the 1-99 % quantiles of its demonstrated ones along their principal axes. It prints
+within the 1-99 % quantiles of its demonstrated ones along their principal axes;
+``--gate-durations 1`` makes the gate hand a primitive over to its demonstrated successor once
+it has run as long as its longest demonstrated run (1.5: half as long again). It prints
 the feature map, the fit and the primitives (rank = excited sensor directions, steps,
 residual) and writes the library JSON.
 A dataset recorded with ``sfm-record --policy`` (an operator taking over from a policy: actor
@@ -157,6 +160,9 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--action-envelope", type=float, default=None, metavar="Q",
                     help="act within the Q..1-Q quantiles of each primitive's demonstrated "
                          "actions along their principal axes, e.g. 0.01 (default: no bound)")
+    ex.add_argument("--gate-durations", type=float, default=None, metavar="F",
+                    help="the gate hands a primitive over once it has run F times its longest "
+                         "demonstrated run, e.g. 1 (default: no limit)")
     ex.add_argument("--correction-steps", choices=("operator", "approved", "all"),
                     default="operator",
                     help="of a corrections dataset (sfm-record --policy: actor flags), the "
@@ -200,6 +206,8 @@ def _extract_options(args: argparse.Namespace, fit: str) -> dict[str, Any]:
         options["gate_keys"] = gate
     if args.action_envelope is not None:
         options["action_envelope"] = args.action_envelope
+    if args.gate_durations is not None:
+        options["gate_durations"] = args.gate_durations
     for name in ("hinges", "traces"):
         merged: dict[str, list[float]] = {}
         for part in getattr(args, name) or []:

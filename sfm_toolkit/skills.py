@@ -93,7 +93,9 @@ class SkillDefaults:
     ``use_labels`` one primitive per recorded label, ``extractor`` ``SkillExtractor`` keyword
     arguments (``fit``, ``hinges``, ``traces``, ``gate_keys``, ``action_envelope``, ...);
     ``env_id``, ``task`` and ``source`` (the module that declares them) say where they came
-    from, ``why`` in one line.
+    from, ``why`` in one line; ``labels``: the recorded labels a complete demonstration holds
+    (with ``use_labels``, one primitive each; :meth:`ExtractionResult.warnings` names the ones a
+    demonstration lacks).
     """
 
     env_id: str
@@ -104,6 +106,7 @@ class SkillDefaults:
     extractor: Mapping[str, Any] = field(default_factory=dict)
     task: str | None = None
     why: str = ""
+    labels: tuple[str, ...] = ()
 
     def cli_args(self) -> tuple[str, ...]:
         """The same settings as ``sfm-skills extract`` options."""
@@ -335,7 +338,12 @@ class ExtractionResult:
                     f"; gate on {lib.metadata.get('gate_keys')}")
                  + ("" if lib.metadata.get("action_envelope") is None else
                     f"; actions within the {lib.metadata['action_envelope']:g} quantile "
-                    "envelope of each primitive's demonstration"),
+                    "envelope of each primitive's demonstration")
+                 + ("" if lib.metadata.get("gate_durations") is None
+                    or lib.gate_model is None else
+                    f"; no primitive runs longer than {lib.metadata['gate_durations']:g} x its "
+                    "longest demonstrated run ("
+                    + ", ".join(map(str, lib.gate_model.max_duration.tolist())) + " steps)"),
                  f"{len(lib)} primitive(s) "
                  + ("(one per recorded label)" if self.use_labels else "(unsupervised)") + ":"]
         for k, p in enumerate(lib):
@@ -344,7 +352,35 @@ class ExtractionResult:
                      f"{p.rank_} excited feature directions, {p.n_samples_} steps")
             lines.append(f"  [{k}] {names[k] or '?':<14} {shape}, residual rms "
                          f"{float(np.sqrt(np.mean(p.residual_rms_ ** 2))):.4f}")
-        return "\n".join(lines)
+        return "\n".join(lines + [f"warning: {w}" for w in self.warnings()])
+
+    def warnings(self) -> list[str]:
+        """What the demonstrations cannot teach: the environment's expected labels
+        (``SkillDefaults.labels``) with no step, and gate keys whose observation never changes
+        (the gate cannot learn what to do when it does)."""
+        from primordial.features import TRACE_PREFIX
+
+        lib, out = self.library, []
+        expected = self.defaults.labels if self.defaults is not None and self.use_labels else ()
+        have = set(lib.metadata.get(PRIMITIVE_LABELS) or [])
+        missing = [lab for lab in expected if lab not in have]
+        if missing:
+            out.append(f"no {', '.join(map(repr, missing))} step in the demonstration(s): the "
+                       "library has no such primitive, so the skill never does it. Record "
+                       "longer (or where it happens), or let the skill drive and take over when "
+                       "it should (sfm-record ENV --policy skills.json --device keyboard|gamepad"
+                       "|scripted) and extract from both.")
+        for key in lib.metadata.get("gate_keys") or []:
+            obs_key = key.removeprefix(TRACE_PREFIX)
+            if not all(obs_key in sq.sensor_slices for sq in self.sequences):
+                continue
+            v = np.concatenate([sq.sensors[:, sq.sensor_slices[obs_key]]
+                                for sq in self.sequences])
+            if v.size and np.all(v == v.flat[0]):
+                out.append(f"the gate reads {key!r}, but {obs_key!r} is {v.flat[0]:g} on every "
+                           "demonstrated step: the gate cannot learn what to do when it "
+                           "changes.")
+        return out
 
 
 def _resolve(dataset_ids: str | Sequence[str], data_path: str | os.PathLike | None,

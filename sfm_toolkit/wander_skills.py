@@ -59,7 +59,8 @@ WANDER_EXTRACTOR: dict[str, Any] = {
 WANDER_DEFAULTS = SkillDefaults(
     env_id=ENV_ID, source=__name__, obs_keys=WANDER_OBS_KEYS, lags=WANDER_LAGS,
     use_labels=WANDER_USE_LABELS, extractor=WANDER_EXTRACTOR,
-    why="chosen on validation arenas 100-111, docs/wander_skill.md")
+    why="chosen on validation arenas 100-111, docs/wander_skill.md",
+    labels=("cruise", "back", "turn"))
 #: The same as ``sfm-skills extract`` options.
 WANDER_EXTRACT_ARGS = WANDER_DEFAULTS.cli_args()
 #: The demonstration: ``sfm-record sfm_envs/Wander-v0 --task wander --device scripted

@@ -139,3 +139,21 @@ def test_python_one_call_uses_and_overrides_the_defaults(data):
     assert all(p.envelope is None for p in res.library)
     with pytest.raises(ValueError, match="different defaults"):
         extract(["test/wander-v0", "test/puma-guarded-v0"], data_path=data)
+
+
+def test_a_demonstration_without_escapes_is_named_in_the_summary(data):
+    """The first 150 steps of a teacher run: cruise only, no bump, no stall. The summary says
+    the library cannot back up or turn and why, and that the gate's flags never rose."""
+    from sfm_toolkit.skills import extract
+
+    record(WANDER, "test/wander-calm-v0", task="wander", episodes=1, seed=1027,
+           max_episode_steps=150, data_path=data, progress=False, stochastic=True,
+           stream=io.StringIO())
+    res = extract("test/wander-calm-v0", data_path=data)
+    assert res.library.metadata["primitive_labels"] == ["cruise"]
+    warnings = res.warnings()
+    assert any("no 'back', 'turn' step" in w and "--policy skills.json" in w for w in warnings)
+    assert any("'bump' is 0 on every demonstrated step" in w for w in warnings)
+    assert all(f"warning: {w}" in res.summary() for w in warnings)
+    full = extract("test/wander-v0", data_path=data)  # escapes: the labels are all there
+    assert not any("step in the demonstration" in w for w in full.warnings())

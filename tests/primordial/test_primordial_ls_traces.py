@@ -324,3 +324,51 @@ def test_segment_model_of_the_captured_wander_gram_stays_defined():
     w = np.linalg.eigvalsh(m.cov)  # resolvable: κ ≤ 1e12 is far below 1 / ε
     assert np.all(w > 0) and w[0] >= 0.5 * COV_RELATIVE_FLOOR * w[-1]
     assert np.isfinite(m.logdet)
+
+
+def test_robust_scale_of_a_rare_event_trace_is_its_spread_not_its_decayed_tail():
+    """A trace of one event early in a long record sits at its decayed tail more than half the
+    time (median ~exp(-300)): the MAD is that tail, not a spread. The standard deviation is
+    taken instead; an ordinary heavy-tailed channel keeps its MAD."""
+    T = 6000
+    f = np.zeros((T, 1))
+    f[100:110] = 1.0
+    y = _trace(f, 10.0)
+    assert 0 < np.median(y) < 1e-100  # the premise: the MAD would be ~1e-130
+    s, const = robust_scale(y)
+    np.testing.assert_allclose(s, y.std(axis=0))
+    assert not const.any()
+    rng = np.random.default_rng(3)
+    x = rng.normal(0.0, 0.01, size=(T, 1))
+    x[::20] += 5.0  # quiet most of the time, rare large excursions: the MAD is the noise
+    np.testing.assert_allclose(robust_scale(x)[0], 1.4826 * np.median(np.abs(x - np.median(x))))
+    assert robust_scale(x)[0][0] < 0.02
+
+
+def test_a_trace_takes_its_inputs_scale_and_a_rare_event_gate_stays_finite():
+    """Traces have unit DC gain: each is scaled by its input's spread (the same at every τ).
+    A gate on the trace of an event seen once in 6000 steps is then fitted in ordinary units
+    (the trace's own robust spread was 1e-130 and the gate's covariances overflowed)."""
+    rng = np.random.default_rng(5)
+    T = 6000
+    obs, acts, labels = [], [], []
+    z = np.zeros(T, dtype=int)
+    f = np.zeros((T, 1))
+    f[200:205] = 1.0
+    z[200:260] = 1
+    r = rng.uniform(size=(T, 1))
+    a = np.where(z[:, None] == 1, -0.5, 0.5) + 0.2 * r + 0.01 * rng.normal(size=(T, 1))
+    obs.append({"r": r, "f": f})
+    acts.append(a)
+    labels.append(z)
+    lib = SkillExtractor(obs_keys=["r"], traces={"f": [10.0, 40.0]}, fit="ls",
+                         gate_keys=["trace:f"]).fit(obs, acts, labels=labels).library_
+    tr = lib.feature_map.trace_columns("f")
+    scale = lib.feature_scale[lib.d_f - len(tr):]
+    np.testing.assert_allclose(scale, f.std())  # the input's spread (MAD 0 -> std), each τ
+    g = lib.gate_model
+    assert np.all(np.isfinite(g.means)) and np.all(np.isfinite(g.covs))
+    assert np.abs(g.means).max() < 1e3
+    post = lib.gate_proba(obs[0])
+    assert np.all(np.isfinite(post))
+    assert np.mean(lib.gate(obs[0]) == z) > 0.95

@@ -1,0 +1,132 @@
+"""The gate's duration limits (``ObservationGate`` ``min_duration`` / ``max_duration``,
+``fit(duration_factor=...)``, ``SkillExtractor(gate_durations=...)``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from primordial import ObservationGate, SkillExtractor
+from primordial.gate import run_lengths
+
+
+def _runs(z: np.ndarray) -> list[tuple[int, int]]:
+    """``[(label, length)]`` of the runs of ``z``."""
+    edges = np.flatnonzero(np.diff(z)) + 1
+    return [(int(z[a]), int(b - a)) for a, b in zip(np.r_[0, edges], np.r_[edges, z.size],
+                                                      strict=True)]
+
+
+def _labels(rng: np.random.Generator, T: int) -> np.ndarray:
+    """A left-to-right cycle 0 (long), 1 (20-30 steps), 2 (10-15 steps), repeated."""
+    z, k = [], 0
+    while len(z) < T:
+        n = {0: rng.integers(100, 200), 1: rng.integers(20, 31), 2: rng.integers(10, 16)}[k]
+        z += [k] * int(n)
+        k = (k + 1) % 3
+    return np.array(z[:T])
+
+
+def _gate(duration_factor=None):
+    rng = np.random.default_rng(0)
+    z = _labels(rng, 3000)
+    F = np.eye(3)[z] * 3.0 + 0.3 * rng.normal(size=(z.size, 3))
+    return ObservationGate.fit([F], [z], 3, np.ones(3), duration_factor=duration_factor), F, z
+
+
+def test_run_lengths_take_the_shortest_inner_run_and_the_longest_of_all():
+    z = np.array([1, 0, 0, 0, 1, 1, 0, 0, 0, 0, 0, 2, 2])
+    short, long_ = run_lengths([z, np.array([2])], 3)
+    # label 1: runs 1 (cut by the start: not counted for the shortest) and 2 (inner)
+    assert short.tolist() == [3, 2, 0] and long_.tolist() == [5, 2, 2]
+
+
+def _chosen(gate: ObservationGate, F: np.ndarray) -> np.ndarray:
+    """What the policy runs on ``F (T, d_f)``: filter, then :meth:`ObservationGate.choose`."""
+    state, choice, out = None, None, []
+    for t in range(len(F)):
+        state = gate.step(state, F[t:t + 1])
+        z, choice = gate.choose(state, choice)
+        out.append(int(z[0]))
+    return np.array(out)
+
+
+def test_without_limits_the_choice_is_the_most_probable_primitive():
+    gate, F, _ = _gate()
+    assert not gate.min_duration.any() and not gate.max_duration.any()
+    assert gate.to_dict()["max_duration"] is None
+    np.testing.assert_array_equal(_chosen(gate, F[:300]), gate.predict(F[:300]))
+
+
+def test_limits_hold_whatever_the_features_say():
+    """Features that say 'primitive 1' at every step: without limits the gate runs 1 for ever.
+    With them it runs 1 for exactly its longest demonstrated run, hands over to the
+    demonstrated successor (1 -> 2), and keeps out of 1 for the successor's shortest inner run
+    (the features are against 2), then returns to 1: a cycle within the demonstrated range."""
+    gate, _, z = _gate(duration_factor=1.0)
+    short, long_ = run_lengths([z], 3)
+    assert gate.min_duration.tolist() == short.tolist() and short[2] >= 10
+    assert gate.max_duration.tolist() == long_.tolist() and long_[1] <= 30
+    F = np.tile([0.0, 3.0, 0.0], (400, 1))
+    runs = _runs(_chosen(gate, F))
+    cycle = [(1, int(long_[1])), (2, int(short[2]))]
+    assert len(runs) > 10 and runs[:-1] == (cycle * len(runs))[:len(runs) - 1]
+    np.testing.assert_array_equal(gate.filter(F).argmax(1), 1)  # the filter is unchanged
+    unlimited, _, _ = _gate()
+    assert np.all(_chosen(unlimited, F) == 1)
+
+
+def test_after_a_hand_over_only_the_way_back_is_closed():
+    """Handed over 1 -> 2, the gate may still go on to 0 at once if the features say so; only
+    the return to 1 waits for 2's shortest run."""
+    gate, _, _ = _gate(duration_factor=1.0)
+    state = np.log(np.array([[0.1, 0.8, 0.1]]))
+    z, choice = gate.choose(state, np.array([[1, gate.max_duration[1], -1]]))
+    assert z[0] == 2 and choice[0].tolist() == [2, 1, 1]  # over the limit: to the successor
+    z, nxt = gate.choose(np.log(np.array([[0.2, 0.7, 0.1]])), choice)
+    assert z[0] == 0 and nxt[0].tolist() == [0, 1, -1]  # 1 is closed, 0 is not
+    z, nxt = gate.choose(np.log(np.array([[0.05, 0.8, 0.15]])), choice)
+    assert z[0] == 2 and nxt[0].tolist() == [2, 2, 1]
+
+
+def test_limits_do_not_change_what_the_features_decide_within_them():
+    gate, F, z = _gate(duration_factor=1.5)
+    free, _, _ = _gate()
+    ok = np.mean(_chosen(gate, F) == z)
+    assert ok >= np.mean(free.predict(F) == z) - 0.01 and ok > 0.9
+
+
+def test_choose_restarts_rows_and_limits_round_trip():
+    gate, F, _ = _gate(duration_factor=1.0)
+    again = ObservationGate.from_dict(gate.to_dict())
+    assert again.max_duration.tolist() == gate.max_duration.tolist()
+    assert again.min_duration.tolist() == gate.min_duration.tolist()
+    state = again.step(None, np.repeat(F[:1], 2, axis=0))
+    L = int(gate.max_duration[0])
+    z, choice = again.choose(state, np.array([[0, L, -1], [-1, 0, -1]]))
+    # row 0 has run 0 for its longest: handed over; row 1 restarts: the most probable, 1 step
+    assert z[0] != 0 and choice[0, 2] == 0
+    assert z[1] == np.argmax(state[1]) and choice[1].tolist() == [z[1], 1, -1]
+
+
+def test_bad_limits_are_refused_with_the_fix():
+    gate, F, z = _gate()
+    with pytest.raises(ValueError, match="duration_factor"):
+        ObservationGate.fit([F], [z], 3, np.ones(3), duration_factor=0.5)
+    d = gate.to_dict()
+    d["max_duration"], d["min_duration"] = [5, 5, 5], [10, 0, 0]
+    with pytest.raises(ValueError, match="below min_duration"):
+        ObservationGate.from_dict(d)
+    d["max_duration"], d["min_duration"] = [5, -1, 5], None
+    with pytest.raises(ValueError, match="non-negative whole"):
+        ObservationGate.from_dict(d)
+
+
+def test_extractor_option_reaches_the_gate_and_the_metadata():
+    rng = np.random.default_rng(2)
+    z = _labels(rng, 2000)
+    S = np.eye(3)[z] + 0.05 * rng.normal(size=(z.size, 3))
+    A = (S @ rng.normal(size=(3, 2))) + 0.01 * rng.normal(size=(z.size, 2))
+    lib = SkillExtractor(gate_durations=1.0, fit="ls").fit([S], [A], labels=[z]).library_
+    assert lib.metadata["gate_durations"] == 1.0
+    assert lib.gate_model.max_duration.tolist() == run_lengths([z], 3)[1].tolist()
