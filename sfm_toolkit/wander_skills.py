@@ -43,7 +43,8 @@ ENV_ID = "sfm_envs/Wander-v0"
 #: The extraction recipe for Wander-v0, chosen on validation arenas 100-111 (docs/wander_skill.md:
 #: the evidence): ``sfm-skills extract DATASET --use-labels --obs-keys ranges,bump,stalled
 #: --lags 0 --fit ls --hinges ranges:0.15,0.3,0.6 --traces "bump:10,40;stalled:10,40"
-#: --gate-keys trace:bump,trace:stalled --action-envelope 0.03`` (:data:`WANDER_EXTRACT_ARGS`).
+#: --gate-keys trace:bump,trace:stalled --action-envelope 0.03 --gate-durations 1``
+#: (:data:`WANDER_EXTRACT_ARGS`; the duration limits chosen on styles 20-29's demonstrations).
 WANDER_OBS_KEYS = ("ranges", "bump", "stalled")
 WANDER_LAGS = (0,)
 WANDER_USE_LABELS = True
@@ -53,13 +54,14 @@ WANDER_EXTRACTOR: dict[str, Any] = {
     "traces": {"bump": [10, 40], "stalled": [10, 40]},
     "gate_keys": ["trace:bump", "trace:stalled"],
     "action_envelope": 0.03,
+    "gate_durations": 1.0,
 }
 #: The recipe as ``sfm_toolkit.skills.SkillDefaults``: what ``sfm-skills extract`` uses on a
 #: Wander-v0 dataset when no option is given.
 WANDER_DEFAULTS = SkillDefaults(
     env_id=ENV_ID, source=__name__, obs_keys=WANDER_OBS_KEYS, lags=WANDER_LAGS,
     use_labels=WANDER_USE_LABELS, extractor=WANDER_EXTRACTOR,
-    why="chosen on validation arenas 100-111, docs/wander_skill.md",
+    why="chosen on validation arenas 100-111 and styles 20-29, docs/wander_skill.md",
     labels=("cruise", "back", "turn"))
 #: The same as ``sfm-skills extract`` options.
 WANDER_EXTRACT_ARGS = WANDER_DEFAULTS.cli_args()
