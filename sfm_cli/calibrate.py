@@ -5,7 +5,7 @@
     sfm-calibrate DATASET_ID [DATASET_ID ...] --method sfm|ls [--bias|--no-bias]
                   [--known-loads FILE.npz] [-o wrist.json] [--overwrite] [--data-path DIR]
                   [--dof auto|3|6] [--reference-error-deg X] [--mass-error FRAC] [--seed S]
-                  [--json-report FILE] [--gauge-key gauges]
+                  [--json-report FILE] [--gauge-key gauges] [--degree 1|2]
     sfm-calibrate DATASET_ID [...] --method sfm --stream [--half-life S] [--bias-half-life S]
                   [--lag-compensation] [--chunk S] [--known-loads FILE.npz] [-o FILE.json]
     sfm-calibrate LOG.csv|LOG.npz [...] --gauge-columns g0,g1,...|g* [--trial-column NAME]
@@ -33,8 +33,15 @@ re-exported here under their old names.
 
 Logs of a real sensor (``*.csv`` with a header line, or ``*.npz`` of named arrays) are read by
 column name (``sfm_toolkit.calibrate_logs``): a trial per file, or per value of
-``--trial-column``; the same fits, report and output file. ``--degree 2`` makes ``--method ls``
-quadratic in the counts (nonlinear sensors, ``docs/design.md``).
+``--trial-column``; the same fits, report and output file.
+
+``--degree 2`` fits a calibration quadratic in the counts (nonlinear sensors, ``docs/design.md``,
+"Nonlinear sensors"), of datasets or logs: ``--method ls`` maps every monomial of degree <= 2 of
+the counts (3- or 6-DOF); ``--method sfm`` refines the oriented 3-DOF solution of one moment arm
+into a map quadratic in the load coordinates (``ShapeFromMotionCalibrator(degree=2)``), fitted to
+the magnitudes and ``--known-loads`` together, which it requires (at least 8, in different
+directions, at that arm). Shape from motion of degree 2 has no 6-DOF form (``--dof 6``, or three
+arms) and no streaming form (``--stream``); those are refused with the fix.
 
 ``--stream`` streams the samples in recorded order through ``partial_fit`` (3-DOF, one constant
 load, constant memory; optional forgetting) and prints the estimate's error over time, each
@@ -162,8 +169,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="its centre of mass, m, sensor frame (PumaWrist-v0: 0 0 0.03); the "
                         "6-DOF moment arm of a trial is the centre of mass of tool + proof mass")
     p.add_argument("--degree", type=int, choices=(1, 2), default=1,
-                   help="ls: 1 (linear in the counts, default) or 2 (every monomial of degree "
-                        "<= 2, cross terms included: nonlinear sensors)")
+                   help="1 (linear in the counts, default) or 2 (nonlinear sensors): ls fits "
+                        "every monomial of degree <= 2, cross terms included; sfm refines its "
+                        "3-DOF solution of one arm into a map quadratic in the load, needs "
+                        "--known-loads (>= 8 loads at that arm); not with --dof 6 or --stream")
     g = p.add_argument_group("logs (.csv / .npz files instead of datasets, docs/calibrate.md)")
     g.add_argument("--gauge-columns", default=None, metavar="NAMES",
                    help="the raw gauge columns, comma separated (g0,g1,...) or a prefix (g*)")
@@ -239,8 +248,20 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         raise CLIError("give either dataset ids or log files (.csv/.npz), not both: "
                        f"{[x for x, lg in zip(args.dataset_ids, logs, strict=True) if lg]} are "
                        "logs, the others dataset ids.")
-    if args.degree != 1 and args.method != "ls":
-        raise CLIError("--degree 2 is least squares' quadratic fit: use it with --method ls.")
+    if args.degree == 2 and args.method == "sfm":
+        if args.stream:
+            raise CLIError("--stream streams the linear solution (partial_fit); --method sfm "
+                           "--degree 2 fits the whole recording at once: drop --stream, or "
+                           "stream with --degree 1.")
+        if args.dof == "6":
+            raise CLIError("--method sfm --degree 2 is a 3-DOF force fit at one moment arm (the "
+                           "6-DOF fit over several arms is linear only): use --dof 3 (or auto) "
+                           "with one arm's data, or --degree 1 for 6-DOF.")
+        if not args.known_loads:
+            raise CLIError("--method sfm --degree 2 fits the quadratic map to the magnitudes "
+                           "and known loads together: give --known-loads FILE (at least 8 "
+                           "loads in different directions at the trials' arm), or use "
+                           "--degree 1.")
     if not any(logs) and log_flags:
         raise CLIError(f"{', '.join(log_flags)} name columns of log files; the inputs are "
                        "dataset ids (give .csv/.npz files to read logs).")

@@ -11,9 +11,12 @@ grouped by the moment arm and mass of their proof mass (``calibration.trials``);
 arm of a group is the centre of mass of proof mass plus tool side (PumaWrist-v0: its 0.1 kg
 adapter, from the environment's model). ``method="sfm"`` fits shape from motion (6-DOF with at
 least three non-collinear arms, 3-DOF with one), ``method="ls"`` least squares against the
-recorded true wrench (``calibration.trial_fits``). Errors are reported against the recorded true
-wrench on the calibration samples. Bad input raises ``ValueError`` subclasses of
-``calibration`` (and ``sfm_envs.recording.DatasetError`` for a missing or malformed dataset).
+recorded true wrench (``calibration.trial_fits``). ``degree=2``: least squares quadratic in the
+counts, or shape from motion's quadratic map (``ShapeFromMotionCalibrator(degree=2)``: 3-DOF at
+one arm, with at least 8 known loads; the 6-DOF fit over several arms is linear). Errors are
+reported against the recorded true wrench on the calibration samples. Bad input raises
+``ValueError`` subclasses of ``calibration`` (and ``sfm_envs.recording.DatasetError`` for a
+missing or malformed dataset).
 """
 
 from __future__ import annotations
@@ -27,10 +30,27 @@ from typing import Any
 
 import numpy as np
 
-from calibration import CalibrationError, TrialSetupError
-from calibration.known_loads import KnownLoads, check_known_loads, load_known_loads
+from calibration import (
+    CalibrationError,
+    DegenerateKnownLoadsError,
+    ShapeFromMotionCalibrator,
+    TrialSetupError,
+)
+from calibration.known_loads import (
+    KnownLoads,
+    check_known_loads,
+    known_loads_at_arm,
+    load_known_loads,
+)
 from calibration.model import Calibration
-from calibration.trial_fits import fit_ls_groups, fit_sfm_groups, ground_truth_errors
+from calibration.polynomial_sfm import MIN_KNOWN_LOADS
+from calibration.trial_fits import (
+    GroupFit,
+    _sfm_trial_diag,
+    fit_ls_groups,
+    fit_sfm_groups,
+    ground_truth_errors,
+)
 from calibration.trials import (
     MIN_TORQUE_EXCITATION,
     TrialGroup,
@@ -169,7 +189,8 @@ class CalibrationResult:
         cal = self.calibration
         return {
             "method": self.method, "method_name": METHOD_NAMES[self.method],
-            "bias": bool(self.bias), "dof": self.dof, "axes": list(cal.axes),
+            "bias": bool(self.bias), "dof": self.dof, "degree": cal.degree,
+            "axes": list(cal.axes),
             "units": list(cal.units), "frame": cal.frame, "datasets": self.datasets,
             "saturated_dropped": self.saturated_dropped,
             "groups": [{"describe": g.describe(), "describe_load": g.describe_load(),
@@ -226,10 +247,11 @@ def calibrate_datasets(
     / ``mass_error`` / ``seed`` perturb the least-squares reference like a real one.
     ``tool_mass``/``tool_com``: the tool side besides the proof mass (default from the
     environment). ``min_torque_excitation`` (N·m): least squares fits torques from there.
-    ``degree``: least squares linear (1) or quadratic (2) in the counts. Warnings of the fit
-    are caught into ``notes``."""
+    ``degree``: 1 (linear) or 2: least squares quadratic in the counts, or shape from motion's
+    quadratic map (``ShapeFromMotionCalibrator(degree=2)``; 3-DOF at one arm, with at least 8
+    known loads). Warnings of the fit are caught into ``notes``."""
     _check_options(method, known_loads, reference_error_deg, mass_error, min_torque_excitation,
-                   tool_mass, tool_com, degree)
+                   tool_mass, tool_com, degree, dof)
     groups, sensor, summary = load_groups(dataset_ids, data_path, gauge_key, tool_mass, tool_com)
     return _fit_groups(groups, sensor, summary, method, known_loads, bias, dof,
                        reference_error_deg, mass_error, seed, min_torque_excitation,
@@ -276,7 +298,8 @@ def _shard_statistics(dataset_id: str, data_path: str | os.PathLike | None = Non
 
 def _check_options(method: str, known_loads: Any, reference_error_deg: float,
                    mass_error: float, min_torque_excitation: float, tool_mass: float | None,
-                   tool_com: Sequence[float] | None, degree: int) -> None:
+                   tool_com: Sequence[float] | None, degree: int,
+                   dof: str | int = "auto") -> None:
     """The checks shared by :func:`calibrate_datasets` and :func:`calibrate_logs`."""
     if method not in METHOD_NAMES:
         raise CalibrationError(f"method={method!r}; use 'sfm' (shape from motion) or 'ls' "
@@ -294,12 +317,79 @@ def _check_options(method: str, known_loads: Any, reference_error_deg: float,
     if degree not in (1, 2) or isinstance(degree, bool):
         raise CalibrationError(f"degree={degree!r}; use 1 (linear) or 2 (quadratic in the "
                                "counts, cross terms included).")
+    if method == "sfm" and degree == 2:
+        if str(dof) == "6":
+            raise CalibrationError(SFM_QUADRATIC_6DOF)
+        if known_loads is None:
+            raise DegenerateKnownLoadsError(
+                "degree=2 shape from motion fits the quadratic map to the magnitudes and the "
+                "known loads together (the magnitudes alone leave a rotation field free): give "
+                f"known_loads, at least {MIN_KNOWN_LOADS[3]} in different directions at the "
+                "trials' arm, or use degree=1.")
     if not mass_error > -1:
         raise CalibrationError(f"mass_error={mass_error} must be > -1 (a fraction, e.g. 0.01).")
     if tool_mass is not None and not (np.isfinite(tool_mass) and tool_mass >= 0):
         raise CalibrationError(f"tool_mass={tool_mass} must be a finite mass >= 0 (kg).")
     if tool_com is not None and (np.shape(tool_com) != (3,) or not np.all(np.isfinite(tool_com))):
         raise CalibrationError("tool_com must be 3 finite numbers (m, sensor frame).")
+
+
+#: Why shape from motion of degree 2 is not 6-DOF, and what to do instead.
+SFM_QUADRATIC_6DOF = (
+    "degree 2 shape from motion is a 3-DOF force fit at one moment arm; its 6-DOF fit over "
+    "several arms (fit_trials) is linear only: for a quadratic calibration give one arm's "
+    "trials (dof 3 or auto), for 6-DOF use degree 1.")
+
+
+def _fit_sfm_quadratic(groups: list[TrialGroup], dof: int, bias: bool,
+                       known: KnownLoads | None) -> GroupFit:
+    """:func:`calibration.trial_fits.fit_sfm_groups`' 3-DOF fit with
+    ``ShapeFromMotionCalibrator(degree=2)``: the oriented linear solution of all samples (groups
+    of different masses with relative magnitudes ``m / max m``) refined into a map quadratic in
+    the load coordinates, fitted to the magnitudes and the known loads together."""
+    if dof == 6:
+        raise CalibrationError(SFM_QUADRATIC_6DOF)
+    if known is None:  # _check_options refuses this before loading; a caller may skip it
+        raise DegenerateKnownLoadsError("degree=2 shape from motion needs known loads.")
+    loads = known_loads_at_arm(groups[0], known)
+    need = MIN_KNOWN_LOADS[3]
+    if len(loads[1]) < need:
+        raise DegenerateKnownLoadsError(
+            f"{len(loads[1])} known loads are too few for degree 2 shape from motion: below "
+            f"{need} the quadratic map was measured worse than the linear one; give at least "
+            f"{need} known loads in different directions at the trials' arm, or use degree 1.")
+    notes: list[str] = []
+    Z = np.vstack([g.Z for g in groups])
+    magnitudes = None
+    masses = {g.load_mass for g in groups}
+    if len(masses) > 1:
+        if None in masses:
+            raise TrialSetupError("some trials have no recorded payload mass and others do; the "
+                                  "unit-magnitude fit needs one proof mass (or all masses known).")
+        ref = max(m for m in masses if m is not None)
+        magnitudes = np.concatenate([np.full(g.n, g.load_mass / ref) for g in groups])
+        notes.append(f"load masses differ ({sorted(masses)} kg with the tool): relative "
+                     "magnitudes mass / max mass enter the fit")
+    est = ShapeFromMotionCalibrator(bias=bias, degree=2)
+    try:
+        est.fit(Z, known_loads=loads, magnitudes=magnitudes)
+    except CalibrationError as exc:
+        hint = ("" if bias else " (without bias the readings must already be bias-free; "
+                "estimating the bias is the default)")
+        raise type(exc)(f"{exc}{hint}") from exc
+    d = est.diagnostics_
+    q = d["quadratic"]
+    report: dict[str, Any] = {"trials": [_sfm_trial_diag(d)],
+                              "alignment_rms": float(d["alignment_rms"]),
+                              "load_scale": float(d["load_scale"]), "degree": 2,
+                              "quadratic": dict(q)}
+    notes.append(
+        f"degree 2: the oriented linear solution refined into a map quadratic in the load "
+        f"coordinates (ShapeFromMotionCalibrator(degree=2), {len(loads[1])} known loads): "
+        f"magnitude rms {q['magnitude_rms_start']:.3g} -> {q['magnitude_rms']:.3g} "
+        f"(relative), known-load rms {q['known_load_rms_start']:.3g} -> "
+        f"{q['known_load_rms']:.3g} N")
+    return GroupFit(est.calibration_, est, 3, report, notes)
 
 
 def _fit_groups(groups: list[TrialGroup], sensor: SensorInfo, summary: dict[str, Any],
@@ -313,8 +403,11 @@ def _fit_groups(groups: list[TrialGroup], sensor: SensorInfo, summary: dict[str,
     known = (known_reader or _known)(known_loads, groups[0].Z.shape[1])
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        if method == "sfm":
+        if method == "sfm" and degree == 2:
+            fit = _fit_sfm_quadratic(groups, choose_sfm_dof(groups, dof), bias, known)
+        elif method == "sfm":
             fit = fit_sfm_groups(groups, choose_sfm_dof(groups, dof), bias, known)
+            fit.diagnostics["degree"] = 1
         else:
             fit = fit_ls_groups(groups, dof, bias, reference_error_deg, mass_error, seed,
                                 min_torque_excitation, degree=degree)
@@ -579,9 +672,10 @@ def calibrate_logs(
     which columns hold what). ``known_loads``: a known-loads ``.npz`` (``Z``, ``F``, ``arm``),
     a CSV/.npz log with the gauge and ``columns.force`` columns, or ``(Z, F[, arm])``. The
     trials' 6-DOF arm is the centre of mass of the proof mass and ``tool_mass`` at
-    ``tool_com`` (default: no tool side); ``method="ls"`` needs ``columns.wrench``."""
+    ``tool_com`` (default: no tool side); ``method="ls"`` needs ``columns.wrench``; ``degree``
+    as for :func:`calibrate_datasets`."""
     _check_options(method, known_loads, reference_error_deg, mass_error, min_torque_excitation,
-                   tool_mass, tool_com, degree)
+                   tool_mass, tool_com, degree, dof)
     if method == "ls" and columns.wrench is None:
         raise LogFileError("--method ls fits against a reference wrench: name its columns with "
                            "--wrench-columns fx,fy,fz[,tx,ty,tz].")
