@@ -31,6 +31,7 @@ BENCHMARKS = [
     ("wander_ppo", ["--throughput", "20"], "stable_baselines3"),
     ("wander_skill", ["--quiet"], None),
     ("wander_styles", [], None),
+    ("wander_demonstrators", [], None),
     ("wander_corrections", [], None),
     ("scale_out", [], None),  # --smoke: local processes only (the Ray engine: test_parallel_ray)
     ("gui_frame_rate", [], "Xvfb"),
