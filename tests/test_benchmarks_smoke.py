@@ -22,6 +22,7 @@ BENCHMARKS = [
     ("collaborative", [], None),
     ("env_throughput", [], None),
     ("finger_press", [], None),
+    ("finger_skill", [], None),
     ("insitu", ["--out", "{tmp}/insitu"], None),
     ("nonlinear_sensor", [], None),
     ("primordial", [], None),  # --smoke skips the EM anchor: test_bench_extra_imports

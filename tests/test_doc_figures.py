@@ -57,6 +57,7 @@ def count(v: float) -> str:
 REC = "recognition"
 GM, MATE = "replay.guarded_move", "replay.mating"
 WS = "methods.skill.summary"
+FS = "summary_mean_std_over_demos"
 FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
     # PUMA primitives (benchmarks/primordial_puma.py)
     ("README.md", "agrees with the operator's label on {} % of", "primordial_puma",
@@ -116,6 +117,18 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
     ("docs/wander_skill.md", "collides twice as often as the teacher ({} against",
      "wander_skill", f"{WS}.collisions_per_minute", f2),
     ("README.md", "stuck {} % of the time", "wander_skill", f"{WS}.stuck_fraction_10s", pct),
+    # the FingerPress pressing primitive (benchmarks/finger_skill.py; the operator's ± is over
+    # its 5 starts, not saved in the summary)
+    ("docs/skills.md", "| peak normal force | {} ±", "finger_skill", f"{FS}.skill_peak_N.0", f2),
+    ("docs/skills.md", "| mean normal force in contact | {} ±", "finger_skill",
+     f"{FS}.skill_mean_in_contact_N.0", f2),
+    ("docs/skills.md", "| share of steps in contact | {} |", "finger_skill",
+     f"{FS}.skill_contact_share.0", f2),
+    ("docs/skills.md", "N | {} ± 1.14 N |", "finger_skill", f"{FS}.operator_peak_N.0", f2),
+    ("docs/skills.md", "N | {} ± 1.60 N |", "finger_skill", f"{FS}.operator_mean_in_contact_N.0",
+     f2),
+    ("docs/skills.md", "The skill touched in {} of", "finger_skill", "skill_contact_replays.0",
+     count),
     # the wrist calibration (demos/calibrate_wrist.py's report.json, copied by make figures)
     *[("README.md", "{}", "calibrate_wrist", f"table1_rows.{load.replace('.', chr(92) + '.')}"
        f"/{method}", str)
@@ -146,8 +159,6 @@ LEGACY = {
     "wander_skill": "benchmarks/wander_skill.py at commit 956dd29 (Wander recipe, 2 CPUs)",
     "wander_ppo": "benchmarks/wander_ppo.py --steps 1000000 (commits up to 956dd29)",
     "wander_vec_throughput": "benchmarks/wander_ppo.py --throughput 2000 (before 956dd29)",
-    # its own provenance format (git_commit, machine, command), not save_result's
-    "finger_skill": "benchmarks/finger_skill.py at commit 672d69f (results in 137a773)",
 }
 
 
