@@ -22,6 +22,7 @@ BENCHMARKS = [
     ("collaborative", [], None),
     ("env_throughput", [], None),
     ("finger_press", [], None),
+    ("finger_collaborative", [], None),
     ("finger_skill", [], None),
     ("insitu", ["--out", "{tmp}/insitu"], None),
     ("nonlinear_sensor", [], None),
