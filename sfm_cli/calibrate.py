@@ -8,6 +8,8 @@
                   [--json-report FILE] [--gauge-key gauges] [--degree 1|2]
     sfm-calibrate DATASET_ID [...] --method sfm --stream [--half-life S] [--bias-half-life S]
                   [--lag-compensation] [--chunk S] [--known-loads FILE.npz] [-o FILE.json]
+    sfm-calibrate DATASET_ID [...] --method sfm --workers N | --ray [ADDRESS]
+                  [--known-loads FILE.npz] [--bias|--no-bias] [--dof auto|3] [-o FILE.json] ...
     sfm-calibrate LOG.csv|LOG.npz [...] --gauge-columns g0,g1,...|g* [--trial-column NAME]
                   [--arm-columns rx,ry,rz] [--mass-column NAME] [--wrench-columns fx,fy,fz[,...]]
                   [--known-loads FILE.npz|FILE.csv [--known-force-columns fx,fy,fz]] ...
@@ -46,6 +48,16 @@ arms) and no streaming form (``--stream``); those are refused with the fix.
 ``--stream`` streams the samples in recorded order through ``partial_fit`` (3-DOF, one constant
 load, constant memory; optional forgetting) and prints the estimate's error over time, each
 chunk predicted before it is streamed (``sfm_toolkit.stream_calibration``, ``docs/insitu.md``).
+
+``--workers N`` (N > 1, local processes) or ``--ray [ADDRESS]`` (``sfm_envs.parallel.run_tasks``,
+``docs/scale-out.md``) shard ``--method sfm`` per dataset (:func:`calibrate_sharded`): each worker
+accumulates its dataset's moment statistics (``calibration.streaming.MomentStatistics``), merged
+exactly in the order given and solved once for the linear 3-DOF solution (``refine="none"``, as
+``--stream`` without forgetting ends; ``--workers 1`` refines by maximum likelihood), oriented by
+``--known-loads``; a second pass sums each dataset's errors against its recorded wrench. The same
+report and output file; the result does not depend on the workers or the engine. One proof mass
+at one arm, datasets only: ``--method ls``, ``--dof 6``, ``--degree 2``, ``--stream`` and logs are
+refused with the fix. ``--workers 1`` without ``--ray`` (the default) is the path above, unchanged.
 """
 
 from __future__ import annotations
@@ -72,6 +84,7 @@ from calibration.trials import (
     torque_excitation,
 )
 from sfm_cli.errors import run_reporting_errors
+from sfm_envs.parallel import add_engine_arguments, check_engine
 from sfm_toolkit import calibrate_datasets, format_report
 from sfm_toolkit.calibrate import LogColumns, calibrate_logs, is_log
 
@@ -201,6 +214,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="remove the forgetting lag behind a linear drift (2 z0(h) - z0(2h))")
     s.add_argument("--chunk", type=float, default=5.0, metavar="S",
                    help="seconds per streamed chunk (default 5)")
+    e = p.add_argument_group("scale-out (--workers/--ray, docs/scale-out.md): --method sfm, "
+                             "3-DOF, linear, datasets")
+    add_engine_arguments(e, what="per-dataset moment statistics (merged exactly)")
     p.add_argument("--min-torque-excitation", type=float, default=MIN_TORQUE_EXCITATION,
                    metavar="NM", help="ls: torque rms (N·m) not explained by force above which "
                                       f"torques are fitted (default {MIN_TORQUE_EXCITATION})")
@@ -209,6 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Calibrate as ``args`` say; returns the report (also printed and written as asked)."""
+    check_engine(args.workers, args.ray)
     # the options' own checks, worded with their flags (calibrate_datasets names its kwargs)
     for name in ("reference_error_deg", "mass_error", "min_torque_excitation"):
         if not np.isfinite(getattr(args, name)):
@@ -248,6 +265,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         raise CLIError("give either dataset ids or log files (.csv/.npz), not both: "
                        f"{[x for x, lg in zip(args.dataset_ids, logs, strict=True) if lg]} are "
                        "logs, the others dataset ids.")
+    sharded = args.workers > 1 or args.ray is not None
+    if sharded:
+        _check_sharded(args, logs)
     if args.degree == 2 and args.method == "sfm":
         if args.stream:
             raise CLIError("--stream streams the linear solution (partial_fit); --method sfm "
@@ -284,6 +304,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             mass_error=args.mass_error, seed=args.seed, tool_mass=args.tool_mass,
             tool_com=args.tool_com, min_torque_excitation=args.min_torque_excitation,
             degree=args.degree)
+    elif sharded:
+        result = calibrate_sharded(
+            args.dataset_ids, known_loads=args.known_loads, bias=args.bias, dof=args.dof,
+            data_path=args.data_path, gauge_key=args.gauge_key, tool_mass=args.tool_mass,
+            tool_com=args.tool_com, workers=args.workers, ray=args.ray)
     else:
         result = calibrate_datasets(
             args.dataset_ids, args.method, known_loads=args.known_loads, bias=args.bias,
@@ -328,6 +353,209 @@ def _run_stream(args: argparse.Namespace, out: Path | None, json_out: Path | Non
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps(jsonable(rep), indent=2) + "\n", encoding="utf-8")
     return rep
+
+
+# -- --workers N / --ray: shape from motion's statistics, sharded per dataset ----------------------
+#: what the sharded path solves, for the refusals
+SHARDED = ("--workers/--ray merge per-dataset moment statistics into the linear 3-DOF "
+           "shape-from-motion solution")
+
+
+def _check_sharded(args: argparse.Namespace, logs: list[bool]) -> None:
+    """Refuse what the sharded statistics cannot do, one line naming the fix."""
+    drop = "or drop --workers/--ray (one process)"
+    if args.stream:
+        raise CLIError(f"{SHARDED}; --stream streams one process's samples in order: drop "
+                       "--stream, or drop --workers/--ray.")
+    if any(logs):
+        raise CLIError(f"{SHARDED} of recorded datasets; for log files drop --workers/--ray.")
+    if args.method != "sfm":
+        raise CLIError(f"{SHARDED}: use --method sfm, {drop} for --method ls.")
+    if args.dof == "6":
+        raise CLIError(f"{SHARDED}: use --dof 3 (or auto) with one arm's datasets, {drop} for "
+                       "the 6-DOF fit over several arms.")
+    if args.degree != 1:
+        raise CLIError(f"{SHARDED}: use --degree 1, {drop} for --method sfm --degree 2.")
+
+
+def _shard_summary(dataset_id: str, data_path: str | None, gauge_key: str,
+                   tool_mass: float | None, tool_com: Sequence[float] | None) -> dict[str, Any]:
+    """A worker's task: one dataset's moment statistics (as ``dataset_statistics``'s shards)
+    and what the report says of it (summary, sensor, its trial groups without their samples)."""
+    from calibration.streaming import MomentStatistics
+    from sfm_toolkit.calibrate import load_groups
+
+    groups, sensor, summary = load_groups([dataset_id], data_path, gauge_key, tool_mass,
+                                          tool_com)
+    stats = MomentStatistics(groups[0].Z.shape[1])
+    for g in groups:
+        stats.update(g.Z)
+    return {"stats": stats, "sensor": sensor, "dataset": summary["datasets"][0],
+            "saturated_dropped": summary["saturated_dropped"],
+            "groups": [(g.arm, g.mass, g.n, list(g.sources), g.load_arm, g.load_mass,
+                        g.wrench is not None) for g in groups]}
+
+
+def _shard_errors(dataset_id: str, cal: Any, data_path: str | None, gauge_key: str
+                  ) -> dict[str, Any] | None:
+    """A worker's task: the sums of one dataset's errors of ``cal`` against its recorded true
+    force, from which :func:`_merged_errors` forms ``ground_truth_errors``'s figures exactly."""
+    from sfm_toolkit.calibrate import load_groups
+
+    groups, _, _ = load_groups([dataset_id], data_path, gauge_key)
+    if any(g.wrench is None for g in groups):
+        return None
+    Z = np.vstack([g.Z for g in groups])
+    T = np.vstack([g.wrench for g in groups])[:, :3]
+    P = cal.apply(Z)
+    return {"n": int(Z.shape[0]), "TP": T.T @ P, "PP": float(np.sum(P * P)),
+            "TT": float(np.sum(T * T)), "sq": np.sum((P - T) ** 2, axis=0),
+            "mag": float(np.sum(np.linalg.norm(P, axis=1) - np.linalg.norm(T, axis=1)))}
+
+
+def _merged_errors(parts: list[dict[str, Any] | None], cal: Any, sensor: Any
+                   ) -> dict[str, Any] | None:
+    """``calibration.trial_fits.ground_truth_errors`` of all shards from their sums: per-axis
+    RMSE and mean force-magnitude error, or the frame-free RMSE (best rotation/mirror and scale:
+    ``Σ|t|² - (Σσ)²/Σ|p|²`` with ``σ`` the singular values of ``Σ t pᵀ``)."""
+    from calibration.metrics import percent_of_full_scale
+
+    if any(p is None for p in parts):
+        return None
+    n = sum(p["n"] for p in parts)
+    fs = None
+    if sensor.force_range is not None and sensor.torque_range is not None:
+        fs = np.array([sensor.force_range] * 3)
+    out: dict[str, Any] = {"samples": int(n), "axes": list(cal.axes)}
+    if cal.frame == "arbitrary":
+        sv = np.linalg.svd(sum(p["TP"] for p in parts), compute_uv=False)
+        resid = sum(p["TT"] for p in parts) - sv.sum() ** 2 / sum(p["PP"] for p in parts)
+        rmse = float(np.sqrt(max(resid, 0.0) / (3 * n)))
+        out["frame_free_rmse"] = rmse
+        if fs is not None:
+            out["frame_free_rmse_pct_fs"] = float(percent_of_full_scale(rmse, fs[0]))
+    else:
+        rmse_axes = np.sqrt(sum(p["sq"] for p in parts) / n)
+        out["rmse"] = rmse_axes.tolist()
+        if fs is not None:
+            out["rmse_pct_fs"] = percent_of_full_scale(rmse_axes, fs).tolist()
+        out["force_magnitude_error_mean"] = float(sum(p["mag"] for p in parts) / n)
+    if fs is not None:
+        out["full_scale"] = fs.tolist()
+    return out
+
+
+def calibrate_sharded(dataset_ids: Sequence[str], *, known_loads: str | None = None,
+                      bias: bool = True, dof: str = "auto", data_path: str | None = None,
+                      gauge_key: str = "gauges", tool_mass: float | None = None,
+                      tool_com: Sequence[float] | None = None, workers: int = 1,
+                      ray: str | None = None) -> Any:
+    """``--method sfm`` (3-DOF, linear) over the datasets sharded per dataset: each worker
+    accumulates its dataset's moment statistics (``calibration.streaming.MomentStatistics``,
+    the shards of ``sfm_toolkit.calibrate.dataset_statistics``), they are merged in the order
+    given and solved once (``ShapeFromMotionCalibrator(refine="none").merge``), oriented by the
+    known loads; a second pass of the workers sums each dataset's errors against its recorded
+    true force. Returns a ``sfm_toolkit.calibrate.CalibrationResult`` whose ``groups`` hold no
+    samples (their ``Z`` is a zero-size placeholder of the right shape). The same result for any
+    ``workers`` and engine (``sfm_envs.parallel.run_tasks``), to round-off."""
+    from functools import partial
+
+    from calibration import (
+        InsufficientExcitationError,
+        ShapeFromMotionCalibrator,
+        TrialSetupError,
+    )
+    from calibration.known_loads import known_loads_at_arm
+    from calibration.trial_fits import _sfm_trial_diag
+    from calibration.trials import choose_sfm_dof
+    from sfm_envs.parallel import run_tasks
+    from sfm_envs.recording import load_dataset
+    from sfm_toolkit.calibrate import CalibrationResult, _known
+
+    ids = list(dataset_ids)
+    if not ids:
+        raise TrialSetupError("no dataset ids given; name at least one recorded dataset.")
+    if len(set(ids)) != len(ids):
+        raise TrialSetupError(f"dataset ids {ids} repeat a dataset; give each once.")
+    for dataset_id in ids:  # a missing dataset: the one-line error, before any work starts
+        load_dataset(dataset_id, data_path=data_path)
+    shards = run_tasks(partial(_shard_summary, data_path=data_path, gauge_key=gauge_key,
+                               tool_mass=tool_mass, tool_com=tool_com),
+                       ids, workers=workers, ray=ray)
+    sensor = shards[0]["sensor"]
+    groups: dict[tuple, TrialGroup] = {}
+    p = shards[0]["stats"].n_gauges
+    for dataset_id, shard in zip(ids, shards, strict=True):
+        info = shard["sensor"]
+        if (info.env_id, info.sensor_seed, info.sensor_kwargs) != (
+                sensor.env_id, sensor.sensor_seed, sensor.sensor_kwargs):
+            raise TrialSetupError(
+                f"dataset {dataset_id!r} was recorded with another sensor (env {info.env_id}, "
+                f"sensor_seed {info.sensor_seed}, sensor_kwargs {info.sensor_kwargs}) than the "
+                f"first (env {sensor.env_id}, sensor_seed {sensor.sensor_seed}, sensor_kwargs "
+                f"{sensor.sensor_kwargs}); calibrate one sensor at a time.")
+        for arm, mass, n, sources, load_arm, load_mass, _ in shard["groups"]:
+            key = (None if arm is None else tuple(np.round(arm / ARM_TOLERANCE).astype(int)),
+                   None if mass is None else round(mass, 9))
+            g = groups.get(key)
+            if g is None:
+                groups[key] = TrialGroup(arm, mass, np.broadcast_to(np.zeros(()), (n, p)),
+                                         None, list(sources), load_arm, load_mass)
+            else:
+                g.Z = np.broadcast_to(np.zeros(()), (g.n + n, p))
+                g.sources += sources
+    trial_groups = list(groups.values())
+    if choose_sfm_dof(trial_groups, dof) == 6:
+        raise CLIError(f"the datasets hold {len(trial_groups)} non-collinear moment arms, "
+                       f"6-DOF; {SHARDED}: give --dof 3 with one arm's datasets, or drop "
+                       "--workers/--ray for the 6-DOF fit.")
+    masses = sorted({g.load_mass for g in trial_groups}, key=lambda m: (m is None, m))
+    if len(masses) > 1:
+        raise CLIError(f"the datasets hold load masses {masses} kg; the merged statistics "
+                       "solve one constant load (the relative magnitudes of several enter the "
+                       "refinement): calibrate one mass's datasets, or drop --workers/--ray.")
+    stats = shards[0]["stats"]  # merged in the order given, as dataset_statistics does
+    for shard in shards[1:]:
+        stats.merge(shard["stats"])
+    est = ShapeFromMotionCalibrator(bias=bias, refine="none").merge(stats)
+    if est.diagnostics_.get("held") or not hasattr(est, "calibration_"):
+        reason = str(est.diagnostics_.get("hold_reason") or "no solution")
+        raise InsufficientExcitationError(reason.split(": ", 1)[-1])
+    notes = []
+    known = _known(known_loads, p)
+    if known is not None:
+        est.align(*known_loads_at_arm(trial_groups[0], known))
+    else:
+        notes.append("no known loads: the result is a 3-DOF calibration in an ARBITRARY frame "
+                     "(a rotation or mirror away from the sensor frame) with the proof-mass "
+                     "magnitude as unit; pass known loads to orient and scale it")
+    notes.append(f"sharded per dataset ({len(ids)} shard(s)): the linear (moment) solution "
+                 "of the merged statistics, refine none (--workers 1 refines it by maximum "
+                 "likelihood up to 200,000 samples)")
+    cal = est.calibration_
+    summary = {"datasets": [s["dataset"] for s in shards],
+               "saturated_dropped": sum(s["saturated_dropped"] for s in shards)}
+    cal.metadata.update({
+        "tool": PROG,
+        "datasets": [d["id"] for d in summary["datasets"]],
+        "trial_groups": [g.describe() for g in trial_groups],
+        "samples": int(sum(g.n for g in trial_groups)),
+        "sensor": {"env_id": sensor.env_id, "sensor_seed": sensor.sensor_seed,
+                   "sensor_kwargs": sensor.sensor_kwargs},
+        "statistics": "merged per dataset",
+    })
+    diag: dict[str, Any] = {"trials": [_sfm_trial_diag(est.diagnostics_)], "degree": 1}
+    if "alignment_rms" in est.diagnostics_:
+        diag["alignment_rms"] = float(est.diagnostics_["alignment_rms"])
+        diag["load_scale"] = float(est.diagnostics_["load_scale"])
+    parts = run_tasks(partial(_shard_errors, cal=cal, data_path=data_path,
+                              gauge_key=gauge_key), ids, workers=workers, ray=ray)
+    return CalibrationResult(
+        calibration=cal, estimator=est, method="sfm", dof=3, bias=bool(bias),
+        diagnostics=diag, errors=_merged_errors(parts, cal, sensor), groups=trial_groups,
+        notes=notes, sensor=sensor, datasets=summary["datasets"],
+        saturated_dropped=summary["saturated_dropped"],
+        tool_from_env=tool_mass is None and tool_com is None)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
