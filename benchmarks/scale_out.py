@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -25,7 +26,12 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks._results import add_arguments, save_result
+# run as a script, this folder is first on sys.path and its primordial.py would shadow the package
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
+sys.path.insert(0, str(_HERE.parent))
+
+from benchmarks._results import add_arguments, save_result  # noqa: E402
 
 NAME = "scale_out"
 DEPENDS_ON = ["sfm_envs/parallel.py", "sfm_envs/recording/record.py",
