@@ -112,7 +112,7 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
      f"{WS}.coverage", f3),
     ("docs/wander_skill.md", "stalls on {} of its", "wander_skill",
      f"{WS}.stalled_steps", count),
-    ("docs/wander_skill.md", "| **skill** (recipe, demo seed 500) | 5 min demo | 1 | **{}**",
+    ("docs/wander_skill.md", "| **skill** (recipe, demo seed 500) | 5 min demo | 2 | **{}**",
      "wander_skill", f"{WS}.coverage", f3),
     ("docs/wander_skill.md", "collides twice as often as the teacher ({} against",
      "wander_skill", f"{WS}.collisions_per_minute", f2),
@@ -156,7 +156,6 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
 
 # results made before provenance was kept: name -> where they came from (not checked for age)
 LEGACY = {
-    "wander_skill": "benchmarks/wander_skill.py at commit 956dd29 (Wander recipe, 2 CPUs)",
     "wander_ppo": "benchmarks/wander_ppo.py --steps 1000000 (commits up to 956dd29)",
     "wander_vec_throughput": "benchmarks/wander_ppo.py --throughput 2000 (before 956dd29)",
 }
