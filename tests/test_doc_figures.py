@@ -50,6 +50,10 @@ def f1(v: float) -> str:
     return f"{v:.1f}"
 
 
+def f4(v: float) -> str:
+    return f"{v:.4f}"
+
+
 def count(v: float) -> str:
     return f"{int(v)}"
 
@@ -57,6 +61,7 @@ def count(v: float) -> str:
 REC = "recognition"
 GM, MATE = "replay.guarded_move", "replay.mating"
 WS = "methods.skill.summary"
+FC = "results.0\\.005.summary"  # finger_collaborative at the environment's 0.5 % nonlinearity
 FS = "summary_mean_std_over_demos"
 FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
     # PUMA primitives (benchmarks/primordial_puma.py)
@@ -129,6 +134,17 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
      f2),
     ("docs/skills.md", "The skill touched in {} of", "finger_skill", "skill_contact_replays.0",
      count),
+    # the fingertips' collaborative claim (benchmarks/finger_collaborative.py)
+    ("docs/design.md", "| SfM, 1 kg | {}±", "finger_collaborative",
+     f"{FC}.SfM 1 kg.mean.0.3", f4),
+    ("docs/design.md", "| collaborative | {}±", "finger_collaborative",
+     f"{FC}.collab\\..mean.0.3", f4),
+    ("docs/design.md", "| collaborative + tare sweep | {}±", "finger_collaborative",
+     f"{FC}.collab\\. + tare sweep.mean.0.3", f4),
+    ("docs/design.md", "single-mass SfM at 15-30 N is +{}±", "finger_collaborative",
+     f"{FC}.15-30 collab\\. + tare sweep - SfM 1 kg.mean.0", f4),
+    ("docs/design.md", "sensors are better in {} of 5 pairs", "finger_collaborative",
+     f"{FC}.15-30 collab\\. + tare sweep - SfM 1 kg.both_better", count),
     # the wrist calibration (demos/calibrate_wrist.py's report.json, copied by make figures)
     *[("README.md", "{}", "calibrate_wrist", f"table1_rows.{load.replace('.', chr(92) + '.')}"
        f"/{method}", str)
