@@ -134,6 +134,12 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
      f2),
     ("docs/skills.md", "The skill touched in {} of", "finger_skill", "skill_contact_replays.0",
      count),
+    # the GUI frame rate (benchmarks/gui_frame_rate.py)
+    *[("README.md", text, "gui_frame_rate", f"summary.sfm_envs/{env}-v0.{setting}.fps.median", f1)
+      for text, env, setting in (("draws {} / 38.7", "PumaWrist", "old"),
+                                 ("/ {} / 45.0 frames per second", "Wander", "old"),
+                                 ("and {} / 244.1", "PumaWrist", "new"),
+                                 ("/ 244.1 / {} with the new", "FingerPress", "new"))],
     # the fingertips' collaborative claim (benchmarks/finger_collaborative.py)
     ("docs/design.md", "| SfM, 1 kg | {}±", "finger_collaborative",
      f"{FC}.SfM 1 kg.mean.0.3", f4),
