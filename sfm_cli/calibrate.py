@@ -470,7 +470,7 @@ def calibrate_sharded(dataset_ids: Sequence[str], *, known_loads: str | None = N
     from calibration.trials import choose_sfm_dof
     from sfm_envs.parallel import run_tasks
     from sfm_envs.recording import load_dataset
-    from sfm_toolkit.calibrate import CalibrationResult, _known
+    from sfm_toolkit.calibrate import CalibrationResult, _known, check_same_sensor
 
     ids = list(dataset_ids)
     if not ids:
@@ -486,14 +486,7 @@ def calibrate_sharded(dataset_ids: Sequence[str], *, known_loads: str | None = N
     groups: dict[tuple, TrialGroup] = {}
     p = shards[0]["stats"].n_gauges
     for dataset_id, shard in zip(ids, shards, strict=True):
-        info = shard["sensor"]
-        if (info.env_id, info.sensor_seed, info.sensor_kwargs) != (
-                sensor.env_id, sensor.sensor_seed, sensor.sensor_kwargs):
-            raise TrialSetupError(
-                f"dataset {dataset_id!r} was recorded with another sensor (env {info.env_id}, "
-                f"sensor_seed {info.sensor_seed}, sensor_kwargs {info.sensor_kwargs}) than the "
-                f"first (env {sensor.env_id}, sensor_seed {sensor.sensor_seed}, sensor_kwargs "
-                f"{sensor.sensor_kwargs}); calibrate one sensor at a time.")
+        check_same_sensor(dataset_id, shard["sensor"], sensor)
         for arm, mass, n, sources, load_arm, load_mass, _ in shard["groups"]:
             key = (None if arm is None else tuple(np.round(arm / ARM_TOLERANCE).astype(int)),
                    None if mass is None else round(mass, 9))

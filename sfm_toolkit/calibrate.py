@@ -129,13 +129,7 @@ def load_groups(dataset_ids: str | Sequence[str], data_path: str | os.PathLike |
         info = sensor_info(ds, trials[0])
         if sensor is None:
             sensor = info
-        elif (info.env_id, info.sensor_seed, info.sensor_kwargs) != (
-                sensor.env_id, sensor.sensor_seed, sensor.sensor_kwargs):
-            raise TrialSetupError(
-                f"dataset {dataset_id!r} was recorded with another sensor (env {info.env_id}, "
-                f"sensor_seed {info.sensor_seed}, sensor_kwargs {info.sensor_kwargs}) than the "
-                f"first (env {sensor.env_id}, sensor_seed {sensor.sensor_seed}, sensor_kwargs "
-                f"{sensor.sensor_kwargs}); calibrate one sensor at a time.")
+        check_same_sensor(dataset_id, info, sensor)
         n_ds = 0
         for tr in trials:
             Z, W, dropped = drop_saturated(tr.Z, tr.wrench, sensor.adc_limit)
@@ -257,6 +251,18 @@ def calibrate_datasets(
                        reference_error_deg, mass_error, seed, min_torque_excitation,
                        tool="sfm_toolkit.calibrate_datasets", degree=degree,
                        tool_from_env=tool_mass is None and tool_com is None)
+
+
+def check_same_sensor(dataset_id: str, info: SensorInfo, first: SensorInfo) -> None:
+    """Refuse dataset ``dataset_id`` (its sensor ``info``) unless it was recorded with the first
+    dataset's sensor (same environment, sensor seed and sensor settings)."""
+    if (info.env_id, info.sensor_seed, info.sensor_kwargs) != (
+            first.env_id, first.sensor_seed, first.sensor_kwargs):
+        raise TrialSetupError(
+            f"dataset {dataset_id!r} was recorded with another sensor (env {info.env_id}, "
+            f"sensor_seed {info.sensor_seed}, sensor_kwargs {info.sensor_kwargs}) than the "
+            f"first (env {first.env_id}, sensor_seed {first.sensor_seed}, sensor_kwargs "
+            f"{first.sensor_kwargs}); calibrate one sensor at a time.")
 
 
 def dataset_statistics(dataset_ids: str | Sequence[str],

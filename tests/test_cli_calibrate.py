@@ -26,6 +26,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from calibration_recording import fast_sweep, perturbed_holds
 
 from calibration import (
     Calibration,
@@ -34,37 +35,13 @@ from calibration import (
     InsufficientExcitationError,
     TrialSetupError,
 )
-from sfm_cli.calibrate import main, perturb_reference, save_known_loads
-from sfm_envs.operators import CalibrateOperator
+from sfm_cli.calibrate import main, save_known_loads
 from sfm_envs.recording import calibration_trials, record
-from sfm_envs.teleop.base import ScriptedDevice
 from sfm_toolkit import CalibrationResult, calibrate_datasets
 
 ARMS = ([0.0, 0.0, 0.1], [0.06, 0.0, 0.1], [0.0, 0.06, 0.1])
 IDS = tuple(f"cli/arm{k}-v0" for k in range(3))
 STEPS = 800
-
-
-def _fast_sweep(env):  # noqa: ANN001, ANN202 - a record() device factory
-    return ScriptedDevice(env, operator=CalibrateOperator(env, seed=0, sweep_time=12.0,
-                                                          spin_speed=2.0))
-
-
-def _known_loads(trial, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
-    """Static-hold stand-ins: 5-sample averages near the six axis directions, their forces
-    perturbed like a real reference (0.3° about a random axis each, +0.2 % scale)."""
-    f = trial.wrench[:, :3]
-    u = f / np.linalg.norm(f, axis=1, keepdims=True)
-    Z, F = [], []
-    for d in np.vstack([np.eye(3), -np.eye(3)]):
-        j = int(np.argmax(u @ d))
-        sl = slice(max(0, j - 2), j + 3)
-        Z.append(trial.Z[sl].mean(axis=0))
-        F.append(trial.wrench[sl, :3].mean(axis=0))
-    F = np.array(F)
-    rng = np.random.default_rng(seed)
-    return np.array(Z), 1.002 * perturb_reference(np.c_[F, np.zeros_like(F)], None, 0.3, 0.0,
-                                                  rng)[:, :3]
 
 
 @pytest.fixture(scope="module")
@@ -73,11 +50,11 @@ def data(tmp_path_factory: pytest.TempPathFactory) -> SimpleNamespace:
     root = tmp_path_factory.mktemp("cli_calibrate")
     path = root / "datasets"
     for dataset_id, arm in zip(IDS, ARMS, strict=True):
-        record("sfm_envs/PumaWrist-v0", dataset_id, task="calibrate", device=_fast_sweep,
+        record("sfm_envs/PumaWrist-v0", dataset_id, task="calibrate", device=fast_sweep,
                data_path=path, env_kwargs={"payload_offset": arm}, max_episode_steps=STEPS,
                progress=False)
     trials = [calibration_trials(i, data_path=path)[0] for i in IDS]
-    loads = [_known_loads(t, seed=k) for k, t in enumerate(trials)]
+    loads = [perturbed_holds(t, seed=k) for k, t in enumerate(trials)]
     Z = np.vstack([z for z, _ in loads])
     F = np.vstack([f for _, f in loads])
     A = np.repeat(np.array(ARMS), 6, axis=0)
@@ -292,7 +269,7 @@ def test_bad_input_exit_2(data, tmp_path, capsys, monkeypatch) -> None:
     assert _run(data, IDS[0], "--method", "sfm", "--known-loads", str(tmp_path / "no.npz")) == 2
     _one_line_error(capsys, "does not exist")
     bad = tmp_path / "bad.npz"
-    Zk, Fk = _known_loads(data.trials[0])
+    Zk, Fk = perturbed_holds(data.trials[0])
     Fk[2, 1] = np.nan
     save_known_loads(bad, Zk, Fk)
     assert _run(data, IDS[0], "--method", "sfm", "--known-loads", str(bad)) == 2

@@ -21,13 +21,12 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from calibration_recording import fast_sweep, perturbed_holds
 
 from calibration import Calibration, CalibrationError, DegenerateKnownLoadsError
-from sfm_cli.calibrate import main, perturb_reference, save_known_loads
-from sfm_envs.operators import CalibrateOperator
+from sfm_cli.calibrate import main, save_known_loads
 from sfm_envs.recording import calibration_trials, record
 from sfm_envs.sensors import StrainGaugeSensor
-from sfm_envs.teleop.base import ScriptedDevice
 from sfm_toolkit import calibrate_datasets
 
 G = 9.81
@@ -41,43 +40,20 @@ DIRECTIONS = np.vstack([np.eye(3), -np.eye(3),
                         / np.sqrt(3)])
 
 
-def _fast_sweep(env):  # noqa: ANN001, ANN202 - a record() device factory
-    return ScriptedDevice(env, operator=CalibrateOperator(env, seed=0, sweep_time=12.0,
-                                                          spin_speed=2.0))
-
-
-def _known_loads(trial, directions: np.ndarray, seed: int = 0  # noqa: ANN001
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """Static-hold stand-ins: 5-sample averages nearest to ``directions``, their forces perturbed
-    like a real reference (0.3° about a random axis each, +0.2 % scale)."""
-    f = trial.wrench[:, :3]
-    u = f / np.linalg.norm(f, axis=1, keepdims=True)
-    Z, F = [], []
-    for d in directions:
-        j = int(np.argmax(u @ d))
-        sl = slice(max(0, j - 2), j + 3)
-        Z.append(trial.Z[sl].mean(axis=0))
-        F.append(trial.wrench[sl, :3].mean(axis=0))
-    F = np.array(F)
-    rng = np.random.default_rng(seed)
-    return np.array(Z), 1.002 * perturb_reference(np.c_[F, np.zeros_like(F)], None, 0.3, 0.0,
-                                                  rng)[:, :3]
-
-
 @pytest.fixture(scope="module")
 def data(tmp_path_factory: pytest.TempPathFactory) -> SimpleNamespace:
     """The recorded nonlinear-sensor dataset at one arm, two short ones at side arms (only for
     the 6-DOF refusal) and known-load files of 14 and of 6 loads."""
     root = tmp_path_factory.mktemp("cli_calibrate_sfm_degree2")
     path = root / "datasets"
-    record("sfm_envs/PumaWrist-v0", ID, task="calibrate", device=_fast_sweep, data_path=path,
+    record("sfm_envs/PumaWrist-v0", ID, task="calibrate", device=fast_sweep, data_path=path,
            env_kwargs={"sensor_kwargs": SENSOR}, max_episode_steps=800, progress=False)
     for dataset_id, arm in zip(SIDE_IDS, SIDE_ARMS, strict=True):
-        record("sfm_envs/PumaWrist-v0", dataset_id, task="calibrate", device=_fast_sweep,
+        record("sfm_envs/PumaWrist-v0", dataset_id, task="calibrate", device=fast_sweep,
                data_path=path, env_kwargs={"sensor_kwargs": SENSOR, "payload_offset": arm},
                max_episode_steps=100, progress=False)
     trial = calibration_trials(ID, data_path=path)[0]
-    Zk, Fk = _known_loads(trial, DIRECTIONS)
+    Zk, Fk = perturbed_holds(trial, DIRECTIONS)
     known14 = save_known_loads(root / "known14.npz", Zk, Fk)
     known6 = save_known_loads(root / "known6.npz", Zk[:6], Fk[:6])
     return SimpleNamespace(path=str(path), trial=trial, known14=known14, known6=known6)

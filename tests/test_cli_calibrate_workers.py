@@ -23,14 +23,13 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from calibration_recording import axis_holds, fast_sweep
 
 from calibration import Calibration, ShapeFromMotionCalibrator
 from calibration.known_loads import save_known_loads
 from calibration.trial_fits import ground_truth_errors
 from sfm_cli.calibrate import calibrate_sharded, main
-from sfm_envs.operators import CalibrateOperator
 from sfm_envs.recording import calibration_trials, record
-from sfm_envs.teleop.base import ScriptedDevice
 from sfm_toolkit.calibrate import dataset_statistics, load_groups
 
 IDS = tuple(f"cli/shard{k}-v0" for k in range(3))
@@ -39,36 +38,23 @@ LIGHT = "cli/shard-light-v0"
 STEPS = 600
 
 
-def _fast_sweep(env):  # noqa: ANN001, ANN202 - a record() device factory
-    return ScriptedDevice(env, operator=CalibrateOperator(env, seed=0, sweep_time=12.0,
-                                                          spin_speed=2.0))
-
-
 @pytest.fixture(scope="module")
 def data(tmp_path_factory: pytest.TempPathFactory) -> SimpleNamespace:
     root = tmp_path_factory.mktemp("cli_calibrate_workers")
     path = root / "datasets"
     for k, dataset_id in enumerate(IDS):
-        record("sfm_envs/PumaWrist-v0", dataset_id, task="calibrate", device=_fast_sweep,
+        record("sfm_envs/PumaWrist-v0", dataset_id, task="calibrate", device=fast_sweep,
                data_path=path, max_episode_steps=STEPS, seed=k, progress=False)
-    record("sfm_envs/PumaWrist-v0", SIDE, task="calibrate", device=_fast_sweep, data_path=path,
+    record("sfm_envs/PumaWrist-v0", SIDE, task="calibrate", device=fast_sweep, data_path=path,
            env_kwargs={"payload_offset": [0.06, 0.0, 0.1]}, max_episode_steps=300,
            progress=False)
-    record("sfm_envs/PumaWrist-v0", LIGHT, task="calibrate", device=_fast_sweep, data_path=path,
+    record("sfm_envs/PumaWrist-v0", LIGHT, task="calibrate", device=fast_sweep, data_path=path,
            env_kwargs={"payload_mass": 0.5}, max_episode_steps=300, progress=False)
-    trial = calibration_trials(IDS[0], data_path=path)[0]
-    f = trial.wrench[:, :3]
-    u = f / np.linalg.norm(f, axis=1, keepdims=True)
-    Zk, Fk = [], []
-    for d in np.vstack([np.eye(3), -np.eye(3)]):
-        j = int(np.argmax(u @ d))
-        sl = slice(max(0, j - 2), j + 3)
-        Zk.append(trial.Z[sl].mean(axis=0))
-        Fk.append(trial.wrench[sl, :3].mean(axis=0))
-    known = save_known_loads(root / "known.npz", np.array(Zk), np.array(Fk))
+    Zk, Fk = axis_holds(calibration_trials(IDS[0], data_path=path)[0])
+    known = save_known_loads(root / "known.npz", Zk, Fk)
     groups, sensor, _ = load_groups(IDS, data_path=path)
-    return SimpleNamespace(root=root, path=str(path), known=str(known), Zk=np.array(Zk),
-                           Fk=np.array(Fk), groups=groups, sensor=sensor)
+    return SimpleNamespace(root=root, path=str(path), known=str(known), Zk=Zk, Fk=Fk,
+                           groups=groups, sensor=sensor)
 
 
 def _cli(data: SimpleNamespace, *args: str) -> int:

@@ -13,13 +13,12 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from calibration_recording import axis_holds, fast_sweep
 
 from calibration import Calibration, ShapeFromMotionCalibrator
 from calibration.known_loads import save_known_loads
 from sfm_cli.calibrate import main
-from sfm_envs.operators import CalibrateOperator
 from sfm_envs.recording import calibration_trials, record
-from sfm_envs.teleop.base import ScriptedDevice
 from sfm_toolkit.stream_calibration import stream_datasets
 
 DATASET = "cli/stream-drift-v0"
@@ -27,29 +26,16 @@ STEPS = 2000
 DRIFT = {"bias_rate": 1.0, "bias_walk": 0.0, "gain_drift": 0.0}
 
 
-def _fast_sweep(env):  # noqa: ANN001, ANN202 - a record() device factory
-    return ScriptedDevice(env, operator=CalibrateOperator(env, seed=0, sweep_time=12.0,
-                                                          spin_speed=2.0))
-
-
 @pytest.fixture(scope="module")
 def data(tmp_path_factory: pytest.TempPathFactory) -> SimpleNamespace:
     root = tmp_path_factory.mktemp("cli_stream")
     path = root / "datasets"
-    record("sfm_envs/PumaWrist-v0", DATASET, task="calibrate", device=_fast_sweep,
+    record("sfm_envs/PumaWrist-v0", DATASET, task="calibrate", device=fast_sweep,
            data_path=path, env_kwargs={"sensor_drift": DRIFT}, max_episode_steps=STEPS,
            progress=False)
     trial = calibration_trials(DATASET, data_path=path)[0]
-    f = trial.wrench[:600, :3]
-    u = f / np.linalg.norm(f, axis=1, keepdims=True)
-    Zk, Fk = [], []
-    for d in np.vstack([np.eye(3), -np.eye(3)]):
-        j = int(np.argmax(u @ d))
-        sl = slice(max(0, j - 2), j + 3)
-        Zk.append(trial.Z[sl].mean(axis=0))
-        Fk.append(trial.wrench[sl, :3].mean(axis=0))
     known = root / "known.npz"
-    save_known_loads(known, np.array(Zk), np.array(Fk))
+    save_known_loads(known, *axis_holds(trial, samples=600))
     return SimpleNamespace(path=path, trial=trial, known=known, root=root)
 
 
