@@ -92,6 +92,10 @@ class SkillExtractor:
     traces: ``{key: taus}`` (time constants in steps, ``> 0``): exponential traces of the key's
         raw values appended to ``φ`` (not delayed). A key outside ``obs_keys`` (e.g.
         ``wheel_speed``) gives gate-only traces: zero gain in every ``K``.
+    minima: ``{key: [[i, ...], ...]}`` (groups of component indices of a key of ``obs_keys``):
+        each group's minimum joins the key's values before they are hinged (or kept raw), e.g.
+        the nearest range over a ring's front rays, which a demonstrator slows down for and a
+        linear map of the single rays cannot form. ``None``: none.
     fit: ``"tls"`` (default) or ``"ls"``: the final fit of each primitive
         (:func:`primordial.primitive.fit_primitive`); ``"ls"`` is ridge least squares, errors in
         the actions only, for exact features (simulated range sensors); ``rank`` does not apply.
@@ -136,6 +140,7 @@ class SkillExtractor:
         gate_keys: Sequence[str] | None = None,
         hinges: Mapping[str, Sequence[float]] | None = None,
         traces: Mapping[str, Sequence[float]] | None = None,
+        minima: Mapping[str, Sequence[Sequence[int]]] | None = None,
         fit: str = "tls",
         ridge: float = RIDGE,
         action_envelope: float | None = None,
@@ -152,6 +157,7 @@ class SkillExtractor:
         self.gate_keys = gate_keys
         self.hinges = hinges
         self.traces = traces
+        self.minima = minima
         self.fit_method = fit
         self.ridge = ridge
         self.action_envelope = action_envelope
@@ -175,7 +181,7 @@ class SkillExtractor:
         if fit_kind == "ls" and self.rank is not None:
             raise PrimordialError(f"rank={self.rank!r} is the TLS rank; it does not apply to "
                                   "fit='ls': leave rank=None.")
-        spec = FeatureMap(self.hinges, self.traces)
+        spec = FeatureMap(self.hinges, self.traces, self.minima)
         S_list, A_list, keys, dims, fmap = _demonstrations(observations, actions, self.obs_keys,
                                                            spec)
         d_s = S_list[0].shape[1] if fmap is None else sum(dims)

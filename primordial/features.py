@@ -8,7 +8,11 @@ Symbols (per step ``t`` of one episode; :mod:`primordial.data` for the rest):
   values or, for a key with ``hinges = {key: (k_1, ..., k_m)}`` (knots ascending, ``> 0``, in the
   key's own units), its ``m d`` hinge values knot by knot,
   ``h_j(v) = max(0, k_j - v) / k_j`` (0 at and above the knot, 1 at ``v = 0``: for a range
-  sensor a proximity that grows as the range shrinks);
+  sensor a proximity that grows as the range shrinks); a key with ``minima = {key: (G_1, ...,
+  G_r)}`` (groups of its component indices) first gains the ``r`` values ``min_(i in G_g) v_i``
+  after its own ``d`` (raw or hinged like them: ``(d + r) m`` values). A linear map of the
+  components cannot form a minimum, and a demonstrator who slows down for the nearest obstacle
+  ahead acts on one (the nearest range over the front rays);
 * traces ``y_t (d_y,)``: per key of ``traces = {key: (τ_1, ..., τ_q)}`` (time constants in steps,
   ``> 0``), in that order, per ``τ`` in order, the leaky integral of the key's raw values
   ``v_t (d,)``: ``y_t = α y_(t-1) + (1 - α) v_t``, ``α = exp(-1/τ)``, ``y_(-1) = 0`` at every
@@ -74,21 +78,54 @@ def _check_spec(spec: Any, name: str) -> dict[str, tuple[float, ...]]:
     return out
 
 
+def _check_minima(spec: Any) -> dict[str, tuple[tuple[int, ...], ...]]:
+    """``{key: groups}`` validated: string keys, each a non-empty list of non-empty lists of
+    distinct component indices ``>= 0`` (checked against the key's size in ``bind``)."""
+    if spec is None:
+        return {}
+    example = "{'ranges': [[14, 15, 0, 1, 2]]}"
+    if not isinstance(spec, Mapping):
+        raise PrimordialError(f"minima={spec!r}: give a dict {{key: [[indices], ...]}}, e.g. "
+                              f"{example}.")
+    out: dict[str, tuple[tuple[int, ...], ...]] = {}
+    for key, groups in spec.items():
+        if not isinstance(key, str) or not key:
+            raise PrimordialError(f"minima key {key!r}: use observation key names (strings).")
+        try:
+            gs = tuple(tuple(int(i) for i in g) for g in groups)
+            exact = all(float(i) == int(i) for g in groups for i in g)
+        except (TypeError, ValueError):
+            raise PrimordialError(f"minima[{key!r}]={groups!r}: give a list of groups of "
+                                  f"component indices, e.g. {example}.") from None
+        if not gs or not all(gs) or not exact or min(min(g) for g in gs) < 0:
+            raise PrimordialError(f"minima[{key!r}]={groups!r}: each group is a non-empty list "
+                                  f"of whole component indices >= 0, e.g. {example}.")
+        if any(len(set(g)) != len(g) for g in gs):
+            raise PrimordialError(f"minima[{key!r}]={groups!r}: an index repeats within a "
+                                  "group; give each component once.")
+        out[key] = gs
+    return out
+
+
 class FeatureMap:
     """Hinge expansions and traces of dict observations (module docstring: the maths).
 
-    ``FeatureMap(hinges, traces)`` is the recipe; :meth:`bind` fixes the layout (which keys the
-    primitives use and every key's size) and returns the map that transforms observations.
+    ``FeatureMap(hinges, traces, minima)`` is the recipe; :meth:`bind` fixes the layout (which
+    keys the primitives use and every key's size) and returns the map that transforms
+    observations.
 
-    Attributes: ``hinges`` ``{key: knots}``, ``traces`` ``{key: taus}``; once bound:
+    Attributes: ``hinges`` ``{key: knots}``, ``traces`` ``{key: taus}``, ``minima`` ``{key:
+    groups of component indices}``; once bound:
     ``obs_keys`` (the primitives' keys), ``input_keys``/``input_dims`` (every key read, obs keys
     first, then gate-only trace keys), ``d_in``, ``d_x`` (step features), ``d_y`` (traces).
     """
 
     def __init__(self, hinges: Mapping[str, Sequence[float]] | None = None,
-                 traces: Mapping[str, Sequence[float]] | None = None) -> None:
+                 traces: Mapping[str, Sequence[float]] | None = None,
+                 minima: Mapping[str, Sequence[Sequence[int]]] | None = None) -> None:
         self.hinges = _check_spec(hinges, "hinges")
         self.traces = _check_spec(traces, "traces")
+        self.minima = _check_minima(minima)
         self.obs_keys: tuple[str, ...] | None = None
         self.input_keys: tuple[str, ...] | None = None
         self.input_dims: tuple[int, ...] | None = None
@@ -96,8 +133,9 @@ class FeatureMap:
     # -- layout ----------------------------------------------------------------------------
     @property
     def is_identity(self) -> bool:
-        """No hinges and no traces: ``φ`` is the plain delay embedding of the observations."""
-        return not self.hinges and not self.traces
+        """No hinges, traces or minima: ``φ`` is the plain delay embedding of the
+        observations."""
+        return not self.hinges and not self.traces and not self.minima
 
     @property
     def bound(self) -> bool:
@@ -108,9 +146,9 @@ class FeatureMap:
         """The map for observations with keys ``dims = {key: d}`` of which the primitives use
         ``obs_keys``; checks every hinge key is an obs key and every trace key is observed."""
         if not self.is_identity and (obs_keys is None or dims is None):
-            raise PrimordialError("hinges and traces need dict observations (they name "
-                                  "observation keys); the demonstrations are flat arrays.")
-        out = FeatureMap(self.hinges, self.traces)
+            raise PrimordialError("hinges, traces and minima need dict observations (they "
+                                  "name observation keys); the demonstrations are flat arrays.")
+        out = FeatureMap(self.hinges, self.traces, self.minima)
         if obs_keys is None or dims is None:
             return out
         keys = tuple(obs_keys)
@@ -125,6 +163,15 @@ class FeatureMap:
                 f"hinges on {bad}: not among the primitives' observation keys {list(keys)}; "
                 "hinge a key the primitives use (or add it to obs_keys)."
             )
+        bad = [k for k in self.minima if k not in keys]
+        if bad:
+            raise PrimordialError(f"minima of {bad}: not among the primitives' observation keys "
+                                  f"{list(keys)}; take minima of a key the primitives use.")
+        for k, groups in self.minima.items():
+            top = max(max(g) for g in groups)
+            if top >= int(dims[k]):
+                raise PrimordialError(f"minima[{k!r}] names component {top}, but {k!r} has "
+                                      f"{int(dims[k])} (indices 0..{int(dims[k]) - 1}).")
         missing = [k for k in self.traces if k not in dims]
         if missing:
             raise PrimordialError(
@@ -150,6 +197,11 @@ class FeatureMap:
     def _dim(self, key: str) -> int:
         return self.input_dims[self.input_keys.index(key)]
 
+    def _n_step(self, key: str) -> int:
+        """Step features of obs key ``key``: ``(d + r) · (number of knots, or 1)``."""
+        return (self._dim(key) + len(self.minima.get(key, ()))) * len(
+            self.hinges.get(key, (None,)))
+
     @property
     def d_in(self) -> int:
         self._need_bound()
@@ -157,9 +209,10 @@ class FeatureMap:
 
     @property
     def d_x(self) -> int:
-        """Step features per step: ``Σ_k d_k · (number of knots of k, or 1)`` over obs keys."""
+        """Step features per step: ``Σ_k (d_k + r_k) · (number of knots of k, or 1)`` over obs
+        keys (``r_k`` its minima)."""
         self._need_bound()
-        return int(sum(self._dim(k) * len(self.hinges.get(k, (None,))) for k in self.obs_keys))
+        return int(sum(self._n_step(k) for k in self.obs_keys))
 
     @property
     def d_y(self) -> int:
@@ -176,7 +229,7 @@ class FeatureMap:
         self._need_bound()
         start = 0
         for k in self.obs_keys:
-            n = self._dim(k) * len(self.hinges.get(k, (None,)))
+            n = self._n_step(k)
             if k == key:
                 return list(range(start, start + n))
             start += n
@@ -240,6 +293,10 @@ class FeatureMap:
         cols = []
         for k in self.obs_keys:
             v = S[:, off[k]]
+            groups = self.minima.get(k)
+            if groups:
+                v = np.concatenate([v, np.stack([v[:, list(g)].min(axis=1) for g in groups],
+                                                axis=1)], axis=1)
             knots = self.hinges.get(k)
             if knots is None:
                 cols.append(v)
@@ -282,12 +339,14 @@ class FeatureMap:
     def describe(self, lags: Sequence[int] | None = None) -> str:
         """One line: what each key becomes (and ``d_f`` with ``lags``)."""
         if not self.bound:
-            return f"hinges {self.hinges}, traces {self.traces} (not bound)"
+            return f"hinges {self.hinges}, traces {self.traces}, minima {self.minima} (not bound)"
         parts = []
         for k in self.obs_keys:
             knots = self.hinges.get(k)
-            parts.append(f"{k} raw" if knots is None else
-                         f"{k} hinges at {', '.join(f'{c:g}' for c in knots)}")
+            groups = self.minima.get(k, ())
+            mins = "".join(f" + min of {list(g)}" for g in groups)
+            parts.append(f"{k}{mins} raw" if knots is None else
+                         f"{k}{mins} hinges at {', '.join(f'{c:g}' for c in knots)}")
         for k, taus in self.traces.items():
             parts.append(f"trace:{k} tau {', '.join(f'{t:g}' for t in taus)} steps"
                          + ("" if k in self.obs_keys else " (gate only)"))
@@ -299,13 +358,15 @@ class FeatureMap:
     def to_dict(self) -> dict[str, Any]:
         return {"hinges": {k: list(v) for k, v in self.hinges.items()},
                 "traces": {k: list(v) for k, v in self.traces.items()},
+                **({"minima": {k: [list(g) for g in v] for k, v in self.minima.items()}}
+                   if self.minima else {}),
                 "obs_keys": None if self.obs_keys is None else list(self.obs_keys),
                 "input_keys": None if self.input_keys is None else list(self.input_keys),
                 "input_dims": None if self.input_dims is None else list(self.input_dims)}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> FeatureMap:
-        fm = cls(d.get("hinges"), d.get("traces"))
+        fm = cls(d.get("hinges"), d.get("traces"), d.get("minima"))
         if d.get("input_keys") is None:
             return fm
         keys, dims = list(d["input_keys"]), list(d["input_dims"])
@@ -324,7 +385,7 @@ class FeatureMap:
     __hash__ = None  # type: ignore[assignment]
 
     def __repr__(self) -> str:
-        return f"FeatureMap(hinges={self.hinges}, traces={self.traces})"
+        return f"FeatureMap(hinges={self.hinges}, traces={self.traces}, minima={self.minima})"
 
 
 class OnlineFeatures:

@@ -12,8 +12,8 @@ File format (JSON, UTF-8)::
       "primitives": [{"K": ..., "b": ..., "residual_cov": ..., "name": "press" | null, ...}],
       "gate": {"means": ..., "covs": ..., "log_prior": ..., "stay": ..., "scale": ...,
                "features": [...] | null} | null,                        # J: the gate's columns
-      "feature_map": {"hinges": {...}, "traces": {...}, "obs_keys": [...],
-                      "input_keys": [...], "input_dims": [...]} | null,  # FeatureMap
+      "feature_map": {"hinges": {...}, "traces": {...}, "minima": {...} (if any),
+                      "obs_keys": [...], "input_keys": [...], "input_dims": [...]} | null,
       "metadata": {...}
     }
 

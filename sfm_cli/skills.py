@@ -7,31 +7,32 @@
                [--overwrite] [--data-path DIR]
                [--fit tls|ls] [--ridge LAMBDA] [--rank R|full] [--gate-keys K1,trace:K2,...]
                [--hinges KEY:K1,K2,...[;KEY:...]] [--traces KEY:T1,T2,...[;KEY:...]]
-               [--action-envelope Q] [--gate-durations F]
+               [--minima KEY:I1,I2,...[;KEY:...]] [--action-envelope Q] [--gate-durations F]
                [--correction-steps operator|approved|all]
     sfm-skills recognize DATASET_ID skills.json [--data-path DIR]
     sfm-skills replay ENV_ID skills.json [--episodes N] [--seed S] [--render human|rgb_array]
                [--video out.gif] [--env-kwargs JSON]
 
 ``extract`` fits primitives ``a = K s + b`` on the datasets' observations ``--obs-keys`` and
-actions. Every option not given takes the default of the environment the datasets were recorded
-in (``sfm_toolkit.skills.skill_defaults``: PumaWrist-v0 per task, Wander-v0, FingerPress-v0),
-printed first ("defaults for ENV ..."); ``--no-defaults`` uses none (TLS on ``--obs-keys``, delay
-estimated, unsupervised). The fit is unsupervised (``primordial.SkillExtractor``: the number of
-primitives and their switches from the data) or, with ``--use-labels``, one primitive per
-recorded operator label (``SkillExtractor.fit(..., labels=...)``; steps without a label are left
-out), named after it. ``--lags auto`` estimates the operator's reaction delay. ``--hinges
-ranges:0.15,0.3,0.6`` replaces a key's values by hinge features ``max(0, k - v) / k`` at those
-knots (the key's units), ``--traces bump:10,40`` appends exponential traces with those time
-constants (steps; a key outside ``--obs-keys`` is traced for the gate only); both repeatable or
-``;``-separated. ``--fit ls`` fits each primitive by ridge least squares (``--ridge``, default
-1e-3) instead of TLS; ``--rank`` fixes the TLS rank; ``--gate-keys`` the keys the gate reads
-(``trace:KEY`` for a key's traces); ``--action-envelope 0.01`` keeps each primitive's actions
-within the 1-99 % quantiles of its demonstrated ones along their principal axes;
-``--gate-durations 1`` makes the gate hand a primitive over to its demonstrated successor once
-it has run as long as its longest demonstrated run (1.5: half as long again). It prints
-the feature map, the fit and the primitives (rank = excited sensor directions, steps,
-residual) and writes the library JSON.
+actions. Every option not given takes the default of the environment the datasets were recorded in
+(``sfm_toolkit.skills.skill_defaults``: PumaWrist-v0 per task, Wander-v0, FingerPress-v0), printed
+first ("defaults for ENV ..."); ``--no-defaults`` uses none (TLS on ``--obs-keys``, delay estimated,
+unsupervised). The fit is unsupervised (``primordial.SkillExtractor``: the number of primitives and
+their switches from the data) or, with ``--use-labels``, one primitive per recorded operator label
+(``SkillExtractor.fit(..., labels=...)``; steps without a label are left out), named after it.
+``--lags auto`` estimates the operator's reaction delay. ``--hinges ranges:0.15,0.3,0.6`` replaces a
+key's values by hinge features ``max(0, k - v) / k`` at those knots (the key's units), ``--traces
+bump:10,40`` appends exponential traces with those time constants (steps; a key outside
+``--obs-keys`` is traced for the gate only), ``--minima ranges:14,15,0,1,2`` adds the minimum over
+those components to the key's values (hinged with them: the nearest range ahead, which a linear map
+of the single rays cannot form); each repeatable or ``;``-separated. ``--fit ls`` fits each
+primitive by ridge least squares (``--ridge``, default 1e-3) instead of TLS; ``--rank`` fixes the
+TLS rank; ``--gate-keys`` the keys the gate reads (``trace:KEY`` for a key's traces);
+``--action-envelope 0.01`` keeps each primitive's actions within the 1-99 % quantiles of its
+demonstrated ones along their principal axes; ``--gate-durations 1`` makes the gate hand a primitive
+over to its demonstrated successor once it has run as long as its longest demonstrated run (1.5:
+half as long again). It prints the feature map, the fit and the primitives (rank = excited sensor
+directions, steps, residual) and writes the library JSON.
 A dataset recorded with ``sfm-record --policy`` (an operator taking over from a policy: actor
 flags) is a corrections dataset: only its steps that ``--correction-steps`` keeps count
 (``operator``, the default; ``approved``; ``all``: :mod:`sfm_toolkit.corrections`), so
@@ -105,6 +106,28 @@ def _key_values(option: str, example: str) -> Any:
     return parse
 
 
+def _minima(text: str) -> dict[str, list[list[int]]]:
+    """Parser of ``--minima KEY:I1,I2,...[;KEY:...]`` -> ``{KEY: [[I1, I2, ...], ...]}`` (a
+    key given again is another group)."""
+    out: dict[str, list[list[int]]] = {}
+    for part in (p.strip() for p in text.split(";")):
+        if not part:
+            continue
+        key, sep, values = part.partition(":")
+        try:
+            idx = [int(v) for v in values.split(",")] if sep and values else None
+        except ValueError:
+            idx = None
+        if not key or idx is None:
+            raise argparse.ArgumentTypeError(
+                f"--minima {text!r}: use KEY:I1,I2,... (component indices, e.g. --minima "
+                "ranges:14,15,0,1,2); more groups ';'-separated or the option repeated")
+        out.setdefault(key, []).append(idx)
+    if not out:
+        raise argparse.ArgumentTypeError("--minima is empty; e.g. --minima ranges:14,15,0,1,2")
+    return out
+
+
 def _rank(text: str) -> int | str:
     if text == "full":
         return text
@@ -157,6 +180,11 @@ def build_parser() -> argparse.ArgumentParser:
                     default=None, metavar="KEY:T1,T2",
                     help="exponential traces of a key with these time constants (steps), e.g. "
                          "bump:10,40; a key outside --obs-keys is for the gate only")
+    ex.add_argument("--minima", action="append", type=_minima, default=None,
+                    metavar="KEY:I1,I2",
+                    help="the minimum over these components of a key joins its values (hinged "
+                         "with them), e.g. ranges:14,15,0,1,2 (the nearest range ahead); "
+                         "repeatable or ';'-separated, one group each")
     ex.add_argument("--action-envelope", type=float, default=None, metavar="Q",
                     help="act within the Q..1-Q quantiles of each primitive's demonstrated "
                          "actions along their principal axes, e.g. 0.01 (default: no bound)")
@@ -217,6 +245,12 @@ def _extract_options(args: argparse.Namespace, fit: str) -> dict[str, Any]:
             merged.update(part)
         if merged:
             options[name] = merged
+    groups: dict[str, list[list[int]]] = {}
+    for part in args.minima or []:
+        for key, gs in part.items():
+            groups.setdefault(key, []).extend(gs)
+    if groups:
+        options["minima"] = groups
     return options
 
 

@@ -115,7 +115,10 @@ class SkillDefaults:
         out += ["--use-labels"] if self.use_labels else []
         for k, v in self.extractor.items():
             flag = "--" + k.replace("_", "-")
-            if isinstance(v, Mapping):
+            if k == "minima":  # {key: groups}: one KEY:I1,I2 per group
+                v = ";".join(f"{key}:{','.join(map(str, g))}" for key, gs in v.items()
+                             for g in gs)
+            elif isinstance(v, Mapping):
                 v = ";".join(f"{key}:{','.join(f'{x:g}' for x in xs)}" for key, xs in v.items())
             elif isinstance(v, list | tuple):
                 v = ",".join(map(str, v))
@@ -441,7 +444,8 @@ def extract(
     recorded label most of its steps carry. ``extractor_kwargs`` go to ``SkillExtractor`` either
     way: ``fit="tls"|"ls"``, ``ridge``, ``hinges={key: knots}``, ``traces={key: taus}`` (a key
     outside ``obs_keys`` is loaded too, for gate-only traces), ``rank``, ``gate_keys``
-    (``"trace:KEY"`` for a key's traces), ``action_envelope``.
+    (``"trace:KEY"`` for a key's traces), ``minima={key: [[i, ...], ...]}`` (a group's minimum
+    joins the key's values), ``action_envelope``, ``gate_durations``.
 
     A dataset recorded with a policy that an operator took over (``sfm-record --policy``: actor
     flags) counts only with the steps ``correction_steps`` keeps (:mod:`sfm_toolkit.corrections`:
@@ -454,7 +458,8 @@ def extract(
         dataset_ids, data_path, defaults,
         {"obs_keys": obs_keys, "lags": lags, "use_labels": use_labels}, extractor_kwargs)
     obs_keys, lags, use_labels = settings["obs_keys"], settings["lags"], settings["use_labels"]
-    spec = FeatureMap(extractor_kwargs.get("hinges"), extractor_kwargs.get("traces"))
+    spec = FeatureMap(extractor_kwargs.get("hinges"), extractor_kwargs.get("traces"),
+                      extractor_kwargs.get("minima"))
     keys = list(obs_keys)
     extra = [k for k in spec.traces if k not in keys]  # traced for the gate only
     try:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -34,28 +35,43 @@ from sfm_toolkit.skills import SkillDefaults
 __all__ = ["ENV_ID", "skill_defaults", "WANDER_DEFAULTS", "run_arena", "evaluate",
            "steps_for_minutes", "make_training_env",
            "WANDER_OBS_KEYS", "WANDER_LAGS", "WANDER_USE_LABELS", "WANDER_EXTRACTOR",
-           "WANDER_EXTRACT_ARGS", "DEMO_SEED", "DEMO_EPISODES", "DEMO_STEPS",
+           "WANDER_EXTRACT_ARGS", "front_rays", "DEMO_SEED", "DEMO_EPISODES", "DEMO_STEPS",
            "LibraryFeatures", "FeaturePolicy", "demonstration_features",
            "replay_report"]
 
 ENV_ID = "sfm_envs/Wander-v0"
 
+#: Half-width of the sector whose nearest range is a feature of its own (``minima``): the
+#: teacher's, and a careful driver's, slow-down reads the nearest obstacle within +-45 degrees.
+FRONT_HALF_ANGLE = np.pi / 4
+
+
+def front_rays(n_rays: int = 16, half_angle: float = FRONT_HALF_ANGLE) -> list[int]:
+    """Indices of the rays within ``+-half_angle`` rad of straight ahead (ray ``k`` looks at
+    ``2 pi k / n_rays``): ``[0, 1, 2, 14, 15]`` for the default 16."""
+    b = 2 * np.pi * np.arange(int(n_rays)) / int(n_rays)
+    b = np.where(b > np.pi, b - 2 * np.pi, b)
+    return [int(k) for k in np.flatnonzero(np.abs(b) <= half_angle + 1e-9)]
+
+
+def _extractor(n_rays: int = 16) -> dict[str, Any]:
+    return {"fit": "ls", "hinges": {"ranges": [0.15, 0.3, 0.6]},
+            "minima": {"ranges": [front_rays(n_rays)]},
+            "traces": {"bump": [10, 40], "stalled": [10, 40]},
+            "gate_keys": ["trace:bump", "trace:stalled"], "action_envelope": 0.03,
+            "gate_durations": 1.0}
+
+
 #: The extraction recipe for Wander-v0, chosen on validation arenas 100-111 (docs/wander_skill.md:
 #: the evidence): ``sfm-skills extract DATASET --use-labels --obs-keys ranges,bump,stalled
-#: --lags 0 --fit ls --hinges ranges:0.15,0.3,0.6 --traces "bump:10,40;stalled:10,40"
-#: --gate-keys trace:bump,trace:stalled --action-envelope 0.03 --gate-durations 1``
-#: (:data:`WANDER_EXTRACT_ARGS`; the duration limits chosen on styles 20-29's demonstrations).
+#: --lags 0 --fit ls --hinges ranges:0.15,0.3,0.6 --minima ranges:0,1,2,14,15 --traces
+#: "bump:10,40;stalled:10,40" --gate-keys trace:bump,trace:stalled --action-envelope 0.03
+#: --gate-durations 1`` (:data:`WANDER_EXTRACT_ARGS`; the duration limits and the nearest
+#: range ahead chosen on styles 20-29's demonstrations).
 WANDER_OBS_KEYS = ("ranges", "bump", "stalled")
 WANDER_LAGS = (0,)
 WANDER_USE_LABELS = True
-WANDER_EXTRACTOR: dict[str, Any] = {
-    "fit": "ls",
-    "hinges": {"ranges": [0.15, 0.3, 0.6]},
-    "traces": {"bump": [10, 40], "stalled": [10, 40]},
-    "gate_keys": ["trace:bump", "trace:stalled"],
-    "action_envelope": 0.03,
-    "gate_durations": 1.0,
-}
+WANDER_EXTRACTOR: dict[str, Any] = _extractor()
 #: The recipe as ``sfm_toolkit.skills.SkillDefaults``: what ``sfm-skills extract`` uses on a
 #: Wander-v0 dataset when no option is given.
 WANDER_DEFAULTS = SkillDefaults(
@@ -74,8 +90,12 @@ ControllerFactory = Callable[[gym.Env], Any]
 
 
 def skill_defaults(env_kwargs: dict[str, Any]) -> SkillDefaults:
-    """The extraction defaults for a Wander-v0 dataset (the recipe, whatever the settings)."""
-    return WANDER_DEFAULTS
+    """The extraction defaults for a Wander-v0 dataset: the recipe, its front sector on the
+    recorded ring (``n_rays``)."""
+    n_rays = int(env_kwargs.get("n_rays", 16))
+    if n_rays == 16:
+        return WANDER_DEFAULTS
+    return replace(WANDER_DEFAULTS, extractor=_extractor(n_rays))
 
 
 def make_training_env(n_envs: int, episode_steps: int, seed: int, subprocess: bool = True

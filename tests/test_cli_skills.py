@@ -194,6 +194,8 @@ def test_replay_writes_a_video(libraries, tmp_path, capsys):
     (["--traces", "gauges:5;gauges:9"], "'gauges' given twice"),
     (["--rank", "two"], "--rank 'two': use an int"),
     (["--fit", "svd"], "invalid choice: 'svd'"),
+    (["--minima", "gauges"], "--minima 'gauges': use KEY:I1,I2"),
+    (["--minima", "gauges:0,1.5"], "--minima 'gauges:0,1.5': use KEY:I1,I2"),
 ])
 def test_bad_feature_and_fit_options_are_argparse_errors(capsys, argv, expected):
     with pytest.raises(SystemExit) as exc:
@@ -210,6 +212,8 @@ def test_bad_feature_and_fit_options_are_argparse_errors(capsys, argv, expected)
     (["--traces", "speed:5"], "traces of ['speed']: no such observation key"),
     (["--hinges", "gauges:500,100"], "strictly ascending"),
     (["--hinges", "joint_pos:0.1"], "not among the primitives' observation keys"),
+    (["--minima", "gauges:0,8"], "names component 8, but 'gauges' has 8"),
+    (["--minima", "gauges:1,1"], "an index repeats within a group"),
     (["--gate-keys", "trace:gauges"], "the extractor has no traces"),
     (["--fit", "ls", "--ridge", "-1"], "ridge=-1.0: use a finite"),
 ])
@@ -247,10 +251,11 @@ WANDER_DEMO = "test/wander-cli-v0"
 
 @pytest.fixture(scope="module")
 def wander_data(tmp_path_factory):
-    """30 s of the Wander teacher with escapes (cruise, back, turn labels)."""
+    """60 s of the Wander teacher with escapes (cruise, back, turn labels): enough steps of
+    each for primitives on 56 step features (30 s held 35 back steps)."""
     root = tmp_path_factory.mktemp("wander_cli")
     record(WANDER, WANDER_DEMO, task="wander", device="scripted", episodes=1, seed=1027,
-           data_path=root, max_episode_steps=600, stochastic=True, progress=False,
+           data_path=root, max_episode_steps=1200, stochastic=True, progress=False,
            stream=io.StringIO())
     return root
 
@@ -260,19 +265,21 @@ def test_wander_hinges_traces_and_ls_from_the_command_line(wander_data, tmp_path
     code, out, err = run(
         capsys, "extract", WANDER_DEMO, "-o", path, "--obs-keys", "ranges,bump,stalled",
         "--lags", "0", "--use-labels", "--fit", "ls", "--hinges", "ranges:0.15,0.3,0.6",
+        "--minima", "ranges:0,1,15;ranges:7,8,9",
         "--traces", "bump:10,40;stalled:10,40", "--traces", "wheel_speed:5",
         "--gate-keys", "trace:bump,trace:stalled,trace:wheel_speed", "--data-path", wander_data)
     assert code == 0, err
-    assert ("features: ranges hinges at 0.15, 0.3, 0.6; bump raw; stalled raw; trace:bump tau "
-            "10, 40 steps; trace:stalled tau 10, 40 steps; trace:wheel_speed tau 5 steps (gate "
-            "only) (d_x=50, d_y=6, d_f=56)") in out
+    assert ("features: ranges + min of [0, 1, 15] + min of [7, 8, 9] hinges at 0.15, 0.3, 0.6; "
+            "bump raw; stalled raw; trace:bump tau 10, 40 steps; trace:stalled tau 10, 40 steps; "
+            "trace:wheel_speed tau 5 steps (gate only) (d_x=56, d_y=6, d_f=62)") in out
     assert "fit: ridge least squares, ridge 0.001" in out
     lib = PrimitiveLibrary.load(path)
     assert lib.input_keys == ("ranges", "bump", "stalled", "wheel_speed")
     assert len(lib.metadata["first_observation"]) == lib.d_s == 18  # the obs keys only
     assert [p.name for p in lib] == ["cruise", "back", "turn"]
     assert all(np.all(p.K_[:, -2:] == 0.0) for p in lib)  # wheel_speed's trace: gate only
-    assert lib.gate_model.features.tolist() == list(range(50, 56))
+    assert lib.gate_model.features.tolist() == list(range(56, 62))
+    assert lib.feature_map.minima == {"ranges": ((0, 1, 15), (7, 8, 9))}
     # recognising loads wheel_speed too; replaying reads it from the env
     code, out, err = run(capsys, "recognize", WANDER_DEMO, path, "--data-path", wander_data)
     assert code == 0, err

@@ -142,3 +142,44 @@ def test_bad_layouts_say_what_to_do():
         FeatureMap(traces={"f": [3.0]}).transform(_obs(3), [0])
     with pytest.raises(PrimordialError, match="has no key"):
         fm.transform({"r": np.zeros((3, 2)), "f": np.zeros((3, 1))}, [0])
+
+
+def test_minima_join_their_key_before_the_hinges():
+    fm = FeatureMap(hinges={"r": [0.5]}, minima={"r": [[0, 2], [1]]}).bind(["r"], {"r": 3})
+    assert fm.d_x == (3 + 2) * 1 and fm.step_columns("r") == list(range(5))
+    obs = {"r": np.array([[0.4, 0.1, 0.2], [0.9, 0.6, 0.3]])}
+    F = fm.transform(obs, lags=[0])
+    # hinge 0.5 of r_0, r_1, r_2, then of min(r_0, r_2) and of min(r_1)
+    want = np.maximum(0.0, 0.5 - np.array([[0.4, 0.1, 0.2, 0.2, 0.1],
+                                           [0.9, 0.6, 0.3, 0.3, 0.6]])) / 0.5
+    np.testing.assert_allclose(F, want, rtol=1e-15)
+    raw = FeatureMap(minima={"r": [[0, 1, 2]]}).bind(["r"], {"r": 3})
+    np.testing.assert_array_equal(raw.transform(obs, [0])[:, 3], [0.1, 0.3])
+    back = FeatureMap.from_dict(fm.to_dict())
+    assert back == fm and back.minima == {"r": ((0, 2), (1,))}
+    assert "r + min of [0, 2] + min of [1] hinges at 0.5" in fm.describe()
+    assert "minima" not in _map().to_dict()  # files without minima are as before
+    online = fm.online([0, 2])
+    rows = [online.step(fm.flatten({"r": obs["r"][t:t + 1]}), t == 0)[0][0] for t in range(2)]
+    np.testing.assert_allclose(np.array(rows), fm.transform(obs, [0, 2]), atol=1e-15)
+
+
+@pytest.mark.parametrize(("minima", "message"), [
+    ({"r": [[]]}, "non-empty list of whole component indices"),
+    ({"r": [[0.5]]}, "whole component indices"),
+    ({"r": [[-1]]}, ">= 0"),
+    ({"r": [[1, 1]]}, "repeats within a group"),
+    ({"r": "abc"}, "groups of component indices"),
+    ([[0]], "give a dict"),
+])
+def test_bad_minima_say_what_is_wrong(minima, message):
+    with pytest.raises(PrimordialError, match=message):
+        FeatureMap(minima=minima)
+
+
+def test_minima_layout_errors():
+    dims = {"r": 2, "f": 1}
+    with pytest.raises(PrimordialError, match="minima of \\['f'\\]: not among"):
+        FeatureMap(minima={"f": [[0]]}).bind(["r"], dims)
+    with pytest.raises(PrimordialError, match="names component 2, but 'r' has 2"):
+        FeatureMap(minima={"r": [[0, 2]]}).bind(["r"], dims)
