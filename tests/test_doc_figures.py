@@ -117,9 +117,9 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
      f"{WS}.coverage", f3),
     ("docs/wander_skill.md", "stalls on {} of its", "wander_skill",
      f"{WS}.stalled_steps", count),
-    ("docs/wander_skill.md", "| **skill** (recipe, demo seed 500) | 5 min demo | 2 | **{}**",
+    ("docs/wander_skill.md", "| **skill** (recipe, demo seed 500) | 5 min demo | 1 | **{}**",
      "wander_skill", f"{WS}.coverage", f3),
-    ("docs/wander_skill.md", "collides twice as often as the teacher ({} against",
+    ("docs/wander_skill.md", "it collides more often than the teacher ({} against",
      "wander_skill", f"{WS}.collisions_per_minute", f2),
     ("README.md", "stuck {} % of the time", "wander_skill", f"{WS}.stuck_fraction_10s", pct),
     # the FingerPress pressing primitive (benchmarks/finger_skill.py; the operator's ± is over
