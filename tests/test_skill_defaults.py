@@ -157,3 +157,19 @@ def test_a_demonstration_without_escapes_is_named_in_the_summary(data):
     assert all(f"warning: {w}" in res.summary() for w in warnings)
     full = extract("test/wander-v0", data_path=data)  # escapes: the labels are all there
     assert not any("step in the demonstration" in w for w in full.warnings())
+
+
+def test_every_environment_default_reads_back_from_its_command_line() -> None:
+    """``SkillDefaults.cli_args()`` (what the summary prints) parses back into the same
+    ``SkillExtractor`` options, the Wander minima included; the front sector follows the ring."""
+    from sfm_cli.skills import _extract_options, build_parser
+    from sfm_toolkit.finger_skills import FINGER_DEFAULTS
+    from sfm_toolkit.wander_skills import WANDER_DEFAULTS, front_rays, skill_defaults
+
+    for d in (WANDER_DEFAULTS, FINGER_DEFAULTS):
+        args = build_parser().parse_args(["extract", "X", "-o", "y.json", *d.cli_args()])
+        assert _extract_options(args, args.fit) == dict(d.extractor)
+        assert args.obs_keys == ",".join(d.obs_keys)
+    assert front_rays(16) == [0, 1, 2, 14, 15] and front_rays(8) == [0, 1, 7]
+    assert skill_defaults({"n_rays": 8}).extractor["minima"] == {"ranges": [[0, 1, 7]]}
+    assert skill_defaults({"n_rays": 16}) is WANDER_DEFAULTS
