@@ -179,7 +179,6 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
 # results made before provenance was kept: name -> where they came from (not checked for age)
 LEGACY = {
     "wander_ppo": "benchmarks/wander_ppo.py --steps 1000000 (commits up to 956dd29)",
-    "wander_vec_throughput": "benchmarks/wander_ppo.py --throughput 2000 (before 956dd29)",
 }
 
 
