@@ -79,23 +79,30 @@ def _lags(text: str) -> int | list[int] | str:
     return values[0] if len(values) == 1 else values
 
 
-def _key_values(option: str, example: str) -> Any:
-    """Parser of ``KEY:V1,V2[;KEY:...]`` -> ``{KEY: [V1, V2]}`` for ``option``."""
+def _key_values(option: str, example: str, convert: Any = float, groups: bool = False) -> Any:
+    """Parser of ``KEY:V1,V2[;KEY:...]`` -> ``{KEY: [V1, V2]}`` for ``option`` (values through
+    ``convert``); with ``groups`` a key given again is another group: ``{KEY: [[V1, V2], ...]}``
+    (``--minima``'s component indices)."""
+    form = "KEY:I1,I2,... (component indices, e.g." if groups else "KEY:V1,V2,... (e.g."
+    more = "more groups" if groups else "several keys"
 
-    def parse(text: str) -> dict[str, list[float]]:
-        out: dict[str, list[float]] = {}
+    def parse(text: str) -> dict[str, list[Any]]:
+        out: dict[str, list[Any]] = {}
         for part in (p.strip() for p in text.split(";")):
             if not part:
                 continue
             key, sep, values = part.partition(":")
             try:
-                nums = [float(v) for v in values.split(",")] if sep and values else None
+                nums = [convert(v) for v in values.split(",")] if sep and values else None
             except ValueError:
                 nums = None
             if not key or nums is None:
                 raise argparse.ArgumentTypeError(
-                    f"{option} {text!r}: use KEY:V1,V2,... (e.g. {option} {example}); "
-                    "several keys ';'-separated or the option repeated")
+                    f"{option} {text!r}: use {form} {option} {example}); {more} ';'-separated "
+                    "or the option repeated")
+            if groups:
+                out.setdefault(key, []).append(nums)
+                continue
             if key in out:
                 raise argparse.ArgumentTypeError(f"{option} {text!r}: {key!r} given twice")
             out[key] = nums
@@ -104,28 +111,6 @@ def _key_values(option: str, example: str) -> Any:
         return out
 
     return parse
-
-
-def _minima(text: str) -> dict[str, list[list[int]]]:
-    """Parser of ``--minima KEY:I1,I2,...[;KEY:...]`` -> ``{KEY: [[I1, I2, ...], ...]}`` (a
-    key given again is another group)."""
-    out: dict[str, list[list[int]]] = {}
-    for part in (p.strip() for p in text.split(";")):
-        if not part:
-            continue
-        key, sep, values = part.partition(":")
-        try:
-            idx = [int(v) for v in values.split(",")] if sep and values else None
-        except ValueError:
-            idx = None
-        if not key or idx is None:
-            raise argparse.ArgumentTypeError(
-                f"--minima {text!r}: use KEY:I1,I2,... (component indices, e.g. --minima "
-                "ranges:14,15,0,1,2); more groups ';'-separated or the option repeated")
-        out.setdefault(key, []).append(idx)
-    if not out:
-        raise argparse.ArgumentTypeError("--minima is empty; e.g. --minima ranges:14,15,0,1,2")
-    return out
 
 
 def _rank(text: str) -> int | str:
@@ -180,7 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
                     default=None, metavar="KEY:T1,T2",
                     help="exponential traces of a key with these time constants (steps), e.g. "
                          "bump:10,40; a key outside --obs-keys is for the gate only")
-    ex.add_argument("--minima", action="append", type=_minima, default=None,
+    ex.add_argument("--minima", action="append", default=None,
+                    type=_key_values("--minima", "ranges:14,15,0,1,2", int, groups=True),
                     metavar="KEY:I1,I2",
                     help="the minimum over these components of a key joins its values (hinged "
                          "with them), e.g. ranges:14,15,0,1,2 (the nearest range ahead); "
