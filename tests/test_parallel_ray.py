@@ -10,6 +10,7 @@ equals the serial one. Skipped without the ``ray`` extra (``.ci/run`` installs i
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -43,6 +44,16 @@ def _start(args: list[str], temp: str) -> subprocess.Popen:
                             start_new_session=True, env={**os.environ, "RAY_TMPDIR": temp})
 
 
+def _auth_token(temp: str) -> dict[str, str]:
+    """Token authentication for the test cluster, as docs/scale-out.md sets it up: one token
+    that every node and every driver reads (Ray 2.61's `ray start --head` refuses to start
+    without one), in the cluster's own directory rather than ~/.ray."""
+    path = Path(temp) / "auth_token"
+    path.write_text(secrets.token_hex(32))
+    path.chmod(0o600)
+    return {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(path)}
+
+
 def _stop(proc: subprocess.Popen) -> None:
     """End a ``ray start --block`` and what it started (its own process group)."""
     if proc.poll() is None:
@@ -67,6 +78,10 @@ def _nodes(ray: object, n: int, timeout: float = 180.0) -> None:
     raise AssertionError(f"the Ray cluster did not reach {n} nodes in {timeout:.0f} s")
 
 
+#: the head's Ray Client server port (``ray://``), set by the fixture
+CLIENT_PORT: list[int] = []
+
+
 @pytest.fixture(scope="module")
 def cluster() -> Iterator[str]:
     import ray
@@ -75,9 +90,13 @@ def cluster() -> Iterator[str]:
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import it
 
     temp = tempfile.mkdtemp(prefix="sfm-ray-", dir="/tmp")  # short: Ray's socket paths
-    port = _free_port()
+    saved = {k: os.environ.get(k) for k in ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN_PATH")}
+    os.environ.update(_auth_token(temp))  # the nodes, this driver and the client's process
+    port, client_port = _free_port(), _free_port()
+    CLIENT_PORT[:] = [client_port]
     address = f"127.0.0.1:{port}"
     procs = [_start(["--head", "--num-cpus", "1", "--port", str(port),
+                     "--ray-client-server-port", str(client_port),
                      "--node-ip-address", "127.0.0.1", "--include-dashboard", "false",
                      "--temp-dir", temp], temp)]
     try:
@@ -103,6 +122,11 @@ def cluster() -> Iterator[str]:
         for p in reversed(procs):
             _stop(p)
         shutil.rmtree(temp, ignore_errors=True)
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _square_slowly(x: int) -> int:
@@ -144,3 +168,32 @@ def test_recording_and_evaluation_on_ray_equal_the_serial_ones(cluster: str,
     assert one.keys() == ray_.keys()
     for k in one:
         assert np.array_equal(one[k], ray_[k], equal_nan=True), k
+
+
+RAY_CLIENT_SCRIPT = """
+import json, sys, time
+from sfm_envs.parallel import run_tasks
+
+def square_slowly(x):
+    time.sleep(1.0)
+    return x * x
+
+where = []
+got = run_tasks(square_slowly, list(range(6)), ray=sys.argv[1], where=where)
+print(json.dumps({"got": got, "where": where}))
+"""
+
+
+def test_ray_client_address_runs_the_tasks_on_the_cluster(cluster: str) -> None:
+    """``ray://host:port`` (Ray Client, the extra pins it): another process, no Ray of its own,
+    runs tasks on the two nodes through the head's client server."""
+    pytest.importorskip("grpc", reason="Ray Client needs ray[client] (the ray extra has it)")
+    import json
+
+    address = f"ray://127.0.0.1:{CLIENT_PORT[0]}"
+    out = subprocess.run([sys.executable, "-c", RAY_CLIENT_SCRIPT, address], text=True,
+                         capture_output=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["got"] == [x * x for x in range(6)]
+    assert len(set(res["where"])) == 2, f"the tasks ran on {set(res['where'])}"
