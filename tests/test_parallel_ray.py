@@ -80,6 +80,8 @@ def _nodes(ray: object, n: int, timeout: float = 180.0) -> None:
 
 #: the head's Ray Client server port (``ray://``), set by the fixture
 CLIENT_PORT: list[int] = []
+#: the cluster's temporary directory (its logs), set by the fixture
+CLUSTER_DIR: list[str] = []
 
 
 @pytest.fixture(scope="module")
@@ -90,6 +92,7 @@ def cluster() -> Iterator[str]:
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import it
 
     temp = tempfile.mkdtemp(prefix="sfm-ray-", dir="/tmp")  # short: Ray's socket paths
+    CLUSTER_DIR[:] = [temp]
     saved = {k: os.environ.get(k) for k in ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN_PATH")}
     os.environ.update(_auth_token(temp))  # the nodes, this driver and the client's process
     port, client_port = _free_port(), _free_port()
@@ -170,6 +173,12 @@ def test_recording_and_evaluation_on_ray_equal_the_serial_ones(cluster: str,
         assert np.array_equal(one[k], ray_[k], equal_nan=True), k
 
 
+def _client_server_errors() -> str:
+    """The tails of the head's client-server logs (why a client's server did not start)."""
+    logs = sorted(Path(CLUSTER_DIR[0]).glob("session_latest/logs/ray_client_server*.err"))
+    return "\n".join(f"--- {p}\n{p.read_text(errors='replace')[-1500:]}" for p in logs)
+
+
 RAY_CLIENT_SCRIPT = """
 import json, sys, time
 from sfm_envs.parallel import run_tasks
@@ -191,9 +200,19 @@ def test_ray_client_address_runs_the_tasks_on_the_cluster(cluster: str) -> None:
     import json
 
     address = f"ray://127.0.0.1:{CLIENT_PORT[0]}"
-    out = subprocess.run([sys.executable, "-c", RAY_CLIENT_SCRIPT, address], text=True,
-                         capture_output=True, timeout=300)
-    assert out.returncode == 0, out.stderr[-2000:]
+    attempts = 0
+    while True:
+        attempts += 1
+        out = subprocess.run([sys.executable, "-c", RAY_CLIENT_SCRIPT, address], text=True,
+                             capture_output=True, timeout=300)
+        # Ray's client server starts a server process per client; under load that start has
+        # failed once here ("Starting Ray client server failed"), in Ray's code, not ours: a
+        # second client then gets its own. Any other failure, or two, fails the test.
+        if (out.returncode == 0 or attempts == 2
+                or "Starting Ray client server failed" not in out.stderr):
+            break
+    assert out.returncode == 0, (f"attempt {attempts}: {out.stderr[-2000:]}\n"
+                                 + _client_server_errors())
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["got"] == [x * x for x in range(6)]
     assert len(set(res["where"])) == 2, f"the tasks ran on {set(res['where'])}"
