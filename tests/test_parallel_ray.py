@@ -46,7 +46,7 @@ def _start(args: list[str], temp: str) -> subprocess.Popen:
 
 def _auth_token(temp: str) -> dict[str, str]:
     """Token authentication for the test cluster, as docs/scale-out.md sets it up: one token
-    that every node and every driver reads (Ray 2.61's `ray start --head` refuses to start
+    that every node and every driver reads (here Ray 2.61's `ray start --head` refused to start
     without one), in the cluster's own directory rather than ~/.ray."""
     path = Path(temp) / "auth_token"
     path.write_text(secrets.token_hex(32))
