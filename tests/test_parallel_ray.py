@@ -9,6 +9,7 @@ equals the serial one. Skipped without the ``ray`` extra (``.ci/run`` installs i
 
 from __future__ import annotations
 
+import json
 import os
 import secrets
 import shutil
@@ -19,6 +20,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -78,25 +80,28 @@ def _nodes(ray: object, n: int, timeout: float = 180.0) -> None:
     raise AssertionError(f"the Ray cluster did not reach {n} nodes in {timeout:.0f} s")
 
 
-#: the head's Ray Client server port (``ray://``), set by the fixture
-CLIENT_PORT: list[int] = []
-#: the cluster's temporary directory (its logs), set by the fixture
-CLUSTER_DIR: list[str] = []
+@dataclass(frozen=True)
+class Cluster:
+    """The test cluster: the head's GCS ``address``, its Ray Client address ``client``
+    (``ray://``) and the cluster's directory ``temp`` (its token and logs)."""
+
+    address: str
+    client: str
+    temp: str
 
 
 @pytest.fixture(scope="module")
-def cluster() -> Iterator[str]:
+def cluster() -> Iterator[Cluster]:
     import ray
     from ray import cloudpickle
 
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import it
 
     temp = tempfile.mkdtemp(prefix="sfm-ray-", dir="/tmp")  # short: Ray's socket paths
-    CLUSTER_DIR[:] = [temp]
-    saved = {k: os.environ.get(k) for k in ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN_PATH")}
-    os.environ.update(_auth_token(temp))  # the nodes, this driver and the client's process
+    env = pytest.MonkeyPatch()
+    for k, v in _auth_token(temp).items():  # the nodes, this driver and the client's process
+        env.setenv(k, v)
     port, client_port = _free_port(), _free_port()
-    CLIENT_PORT[:] = [client_port]
     address = f"127.0.0.1:{port}"
     procs = [_start(["--head", "--num-cpus", "1", "--port", str(port),
                      "--ray-client-server-port", str(client_port),
@@ -118,18 +123,14 @@ def cluster() -> Iterator[str]:
 
         connect_ray(address)
         _nodes(ray, 2)
-        yield address
+        yield Cluster(address, f"ray://127.0.0.1:{client_port}", temp)
     finally:
         if ray.is_initialized():
             ray.shutdown()
         for p in reversed(procs):
             _stop(p)
         shutil.rmtree(temp, ignore_errors=True)
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+        env.undo()
 
 
 def _square_slowly(x: int) -> int:
@@ -137,14 +138,14 @@ def _square_slowly(x: int) -> int:
     return x * x
 
 
-def test_tasks_run_on_both_nodes(cluster: str) -> None:
+def test_tasks_run_on_both_nodes(cluster: Cluster) -> None:
     where: list[str] = []
-    got = run_tasks(_square_slowly, list(range(6)), ray=cluster, where=where)
+    got = run_tasks(_square_slowly, list(range(6)), ray=cluster.address, where=where)
     assert got == run_tasks(_square_slowly, list(range(6)))
     assert len(set(where)) == 2, f"the tasks ran on {set(where)}"
 
 
-def test_recording_and_evaluation_on_ray_equal_the_serial_ones(cluster: str,
+def test_recording_and_evaluation_on_ray_equal_the_serial_ones(cluster: Cluster,
                                                                 tmp_path: Path) -> None:
     import minari
 
@@ -156,7 +157,7 @@ def test_recording_and_evaluation_on_ray_equal_the_serial_ones(cluster: str,
     kw = dict(episodes=4, seed=3, max_episode_steps=200, data_path=tmp_path, progress=False,
               stream=open(os.devnull, "w"))  # noqa: SIM115
     record("sfm_envs/Wander-v0", "test/ray/serial-v0", **kw)
-    record("sfm_envs/Wander-v0", "test/ray/ray-v0", ray=cluster, **kw)
+    record("sfm_envs/Wander-v0", "test/ray/ray-v0", ray=cluster.address, **kw)
     with minari_path(tmp_path):
         a = list(minari.load_dataset("test/ray/serial-v0").iterate_episodes())
         b = list(minari.load_dataset("test/ray/ray-v0").iterate_episodes())
@@ -167,15 +168,15 @@ def test_recording_and_evaluation_on_ray_equal_the_serial_ones(cluster: str,
             assert np.array_equal(x.observations[k], y.observations[k]), k
     lib = extract(["test/ray/serial-v0"], data_path=tmp_path).library
     one, _, _ = evaluate(lib.policy, [0, 1, 2], 150)
-    ray_, _, _ = evaluate(lib.policy, [0, 1, 2], 150, ray=cluster)
+    ray_, _, _ = evaluate(lib.policy, [0, 1, 2], 150, ray=cluster.address)
     assert one.keys() == ray_.keys()
     for k in one:
         assert np.array_equal(one[k], ray_[k], equal_nan=True), k
 
 
-def _client_server_errors() -> str:
+def _client_server_errors(temp: str) -> str:
     """The tails of the head's client-server logs (why a client's server did not start)."""
-    logs = sorted(Path(CLUSTER_DIR[0]).glob("session_latest/logs/ray_client_server*.err"))
+    logs = sorted(Path(temp).glob("session_latest/logs/ray_client_server*.err"))
     return "\n".join(f"--- {p}\n{p.read_text(errors='replace')[-1500:]}" for p in logs)
 
 
@@ -193,17 +194,15 @@ print(json.dumps({"got": got, "where": where}))
 """
 
 
-def test_ray_client_address_runs_the_tasks_on_the_cluster(cluster: str) -> None:
+def test_ray_client_address_runs_the_tasks_on_the_cluster(cluster: Cluster) -> None:
     """``ray://host:port`` (Ray Client, the extra pins it): another process, no Ray of its own,
     runs tasks on the two nodes through the head's client server."""
     pytest.importorskip("grpc", reason="Ray Client needs ray[client] (the ray extra has it)")
-    import json
-
-    address = f"ray://127.0.0.1:{CLIENT_PORT[0]}"
     attempts = 0
     while True:
         attempts += 1
-        out = subprocess.run([sys.executable, "-c", RAY_CLIENT_SCRIPT, address], text=True,
+        out = subprocess.run([sys.executable, "-c", RAY_CLIENT_SCRIPT, cluster.client],
+                             text=True,
                              capture_output=True, timeout=300)
         # Ray's client server starts a server process per client; under load that start has
         # failed once here ("Starting Ray client server failed"), in Ray's code, not ours: a
@@ -212,7 +211,7 @@ def test_ray_client_address_runs_the_tasks_on_the_cluster(cluster: str) -> None:
                 or "Starting Ray client server failed" not in out.stderr):
             break
     assert out.returncode == 0, (f"attempt {attempts}: {out.stderr[-2000:]}\n"
-                                 + _client_server_errors())
+                                 + _client_server_errors(cluster.temp))
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["got"] == [x * x for x in range(6)]
     assert len(set(res["where"])) == 2, f"the tasks ran on {set(res['where'])}"
