@@ -340,6 +340,8 @@ def _saved_teacher(path: Path, arenas: list[int], minutes: float) -> dict[str, A
 
 
 def main() -> None:
+    from sfm_envs.parallel import run_tasks
+
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--styles", default="0-9", help="style seeds, e.g. 0-9 or 3,5")
     p.add_argument("--demo-seed", type=int, default=7000)
@@ -398,14 +400,7 @@ def main() -> None:
     print(f"# {len(styles)} demonstration(s), {kinds}, {len(arenas)} arenas x {a.minutes:g} "
           f"min, sessions {a.session_minutes:g} min, {a.workers} worker(s); load average "
           f"{load0:.1f}", flush=True)
-    if a.workers > 1:
-        import multiprocessing as mp
-
-        with mp.get_context("fork").Pool(a.workers) as pool:
-            pool.map(_run, jobs, chunksize=1)
-    else:
-        for j in jobs:
-            _run(j)
+    run_tasks(_run, jobs, workers=a.workers)
     # every job result in the work dir (earlier runs' too): one table
     done = [json.loads(f.read_text()) for f in sorted(a.work_dir.glob("*-style*.json"))]
     key = "teacher_validation" if a.compare_steps else "teacher"

@@ -181,6 +181,8 @@ def report(data: dict[str, Any]) -> None:
 
 
 def main() -> None:
+    from sfm_envs.parallel import run_tasks
+
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--styles", default="0-9", help="style seeds, e.g. 0-9 or 3,5")
     p.add_argument("--demo-seed", type=int, default=7000,
@@ -226,13 +228,7 @@ def main() -> None:
     print(f"# {len(styles)} demonstrations x {a.demo_steps} steps, {len(arenas)} arenas x "
           f"{a.minutes:g} min, {a.workers} worker(s); load average {load0:.1f}", flush=True)
     t0 = time.perf_counter()
-    if a.workers > 1:
-        import multiprocessing as mp
-
-        with mp.get_context("fork").Pool(a.workers) as pool:
-            out = pool.map(_run, jobs, chunksize=1)
-    else:
-        out = [_run(j) for j in jobs]
+    out = run_tasks(_run, jobs, workers=a.workers)
     wall = time.perf_counter() - t0
     from sfm_toolkit.wander_skills import WANDER_DEFAULTS
 

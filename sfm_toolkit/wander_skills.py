@@ -30,6 +30,7 @@ import numpy as np
 
 import sfm_envs  # noqa: F401
 from sfm_envs.envs.wander.metrics import EpisodeMetrics, EpisodeRecorder, summarize
+from sfm_envs.envs.wander.rays import sector
 from sfm_toolkit.skills import SkillDefaults
 
 __all__ = ["ENV_ID", "skill_defaults", "WANDER_DEFAULTS", "run_arena", "evaluate",
@@ -49,9 +50,7 @@ FRONT_HALF_ANGLE = np.pi / 4
 def front_rays(n_rays: int = 16, half_angle: float = FRONT_HALF_ANGLE) -> list[int]:
     """Indices of the rays within ``+-half_angle`` rad of straight ahead (ray ``k`` looks at
     ``2 pi k / n_rays``): ``[0, 1, 2, 14, 15]`` for the default 16."""
-    b = 2 * np.pi * np.arange(int(n_rays)) / int(n_rays)
-    b = np.where(b > np.pi, b - 2 * np.pi, b)
-    return [int(k) for k in np.flatnonzero(np.abs(b) <= half_angle + 1e-9)]
+    return [int(k) for k in np.flatnonzero(sector(n_rays, half_angle))]
 
 
 def _extractor(n_rays: int = 16) -> dict[str, Any]:

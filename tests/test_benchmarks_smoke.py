@@ -32,9 +32,9 @@ BENCHMARKS = [
     ("wander_ppo", [], "stable_baselines3"),
     ("wander_ppo", ["--throughput", "20"], "stable_baselines3"),
     ("wander_skill", ["--quiet"], None),
-    ("wander_styles", [], None),
+    ("wander_styles", ["--workers", "2"], None),  # the run_tasks path, as the full run
     ("wander_demonstrators", [], None),
-    ("wander_corrections", [], None),
+    ("wander_corrections", ["--workers", "2"], None),
     ("scale_out", [], None),  # --smoke: local processes only (the Ray engine: test_parallel_ray)
     ("gui_frame_rate", [], "Xvfb"),
 ]

@@ -83,6 +83,7 @@ import numpy as np
 
 from sfm_envs.assets.make_wander_robot_urdf import WHEEL_RADIUS, WHEEL_SEPARATION
 from sfm_envs.envs.wander import WanderEnv
+from sfm_envs.envs.wander.rays import ray_bearings, sector
 from sfm_envs.operators.base import Operator, unwrap_env
 from sfm_envs.robots.wander_robot import MAX_WHEEL_SPEED
 
@@ -103,15 +104,13 @@ class _RangeGeometry:
     def __init__(self, base: WanderEnv) -> None:
         self.n = base.n_rays
         self.max_range = base.max_range
-        b = 2 * np.pi * np.arange(self.n) / self.n
-        self.bearing = np.where(b > np.pi, b - 2 * np.pi, b)  # (-pi, pi]
+        self.bearing = ray_bearings(self.n)  # (-pi, pi]
         self.sin = np.sin(self.bearing)
         self.cos = np.cos(self.bearing)
-        ab = np.abs(self.bearing)
-        self.front45 = ab <= np.pi / 4 + 1e-9
-        self.front30 = ab <= np.pi / 6 + 1e-9
-        self.front90 = ab <= np.pi / 2 + 1e-9
-        self.rear45 = ab >= 3 * np.pi / 4 - 1e-9
+        self.front45 = sector(self.n, np.pi / 4)
+        self.front30 = sector(self.n, np.pi / 6)
+        self.front90 = sector(self.n, np.pi / 2)
+        self.rear45 = np.abs(self.bearing) >= 3 * np.pi / 4 - 1e-9
         self.left = (self.bearing > 0) & (self.bearing < np.pi)
         self.right = self.bearing < 0
 

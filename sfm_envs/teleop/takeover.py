@@ -48,6 +48,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from sfm_envs.envs.wander.rays import sector
 from sfm_envs.teleop.base import ScriptedDevice
 from sfm_envs.teleop.keyboard import KEY_IS_DOWN, SPACE, KeyboardDevice
 
@@ -162,10 +163,7 @@ class ScriptedTakeover(Takeover):
         if not 0 < take_distance < clear_distance:
             raise ValueError(f"take_distance={take_distance} must be in (0, clear_distance="
                              f"{clear_distance}).")
-        n = int(base.n_rays)
-        bearing = 2 * np.pi * np.arange(n) / n
-        bearing = np.where(bearing > np.pi, bearing - 2 * np.pi, bearing)
-        self._front = np.abs(bearing) <= np.pi / 4 + 1e-9
+        self._front = sector(int(base.n_rays), np.pi / 4)
         self._max_range = float(base.max_range)
         self.take_distance, self.clear_distance = float(take_distance), float(clear_distance)
         self.clear_steps = int(clear_steps)

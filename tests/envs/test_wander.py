@@ -82,6 +82,40 @@ def test_ranges_in_the_env_observation_match_geometry_and_are_normalised():
         env.close()
 
 
+@pytest.mark.parametrize("n_rays", [16, 12, 7])
+def test_ray_bearings_are_the_robots_ring_and_every_reader_agrees_on_the_front(n_rays):
+    from sfm_envs.envs.wander import ray_bearings, sector
+    from sfm_envs.operators.wander import _RangeGeometry
+    from sfm_envs.teleop import ScriptedDevice
+    from sfm_envs.teleop.takeover import ScriptedTakeover
+    from sfm_toolkit.wander_skills import front_rays
+
+    env = gym.make("sfm_envs/Wander-v0", n_rays=n_rays)
+    try:
+        env.reset(seed=0)
+        robot = env.unwrapped.robot
+        b = ray_bearings(n_rays)
+        assert b.min() > -math.pi and b.max() <= math.pi
+        np.testing.assert_allclose(np.cos(b), np.cos(robot.bearings), atol=1e-12)
+        np.testing.assert_allclose(np.sin(b), np.sin(robot.bearings), atol=1e-12)
+        front = sector(n_rays, math.pi / 4)
+        assert front[0] and front.sum() == 1 + 2 * (n_rays // 8)
+        geom = _RangeGeometry(env.unwrapped)
+        np.testing.assert_array_equal(geom.front45, front)
+        take = ScriptedTakeover(env, lambda e: _Stop(), ScriptedDevice(env, task="wander"))
+        ranges = np.linspace(0.2, 1.0, n_rays)
+        want = ranges[front].min() * env.unwrapped.max_range
+        assert take.front_distance({"ranges": ranges}) == pytest.approx(want)
+        assert front_rays(n_rays) == np.flatnonzero(front).tolist()
+    finally:
+        env.close()
+
+
+class _Stop:
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        return np.zeros(2), state
+
+
 def test_rays_start_outside_the_body_and_never_see_the_robot():
     sim, robot = bare_world(n_rays=32)
     try:
