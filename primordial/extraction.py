@@ -257,7 +257,7 @@ class SkillExtractor:
                   for a, b in _labelled_runs(z)]
         own = [o for _, o, _ in pieces]
         zp = [z for _, _, z in pieces]
-        tau = novelty_thresholds(own, zp, k, window, self.novelty_quantile)
+        tau = novelty_thresholds(own, zp, k, window, self.novelty_quantile, d_a)
         nov_pen, nov_evidence = calibrate_novelty_penalty(
             [o / tau[z] for o, z in zip(own, zp, strict=True)], penalty / d_a)
         gate = (ObservationGate.fit([F for F, _, _ in pieces], zp, k, f_scale, gate_cols,

@@ -31,6 +31,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.stats import chi2
 
 from primordial.segmentation import viterbi
 
@@ -94,19 +95,29 @@ def novelty_thresholds(
     n_primitives: int,
     window: int,
     quantile: float = NOVELTY_QUANTILE,
+    d_a: int = 1,
 ) -> np.ndarray:
     """``τ (K,)``: per primitive, the ``quantile`` of its window-averaged own training scores.
 
     ``own_scores[i] (T_i,)`` is ``s_(t, z_t)`` on training sequence ``i`` with labels ``z``.
+    Where it has no steps, or that quantile is below ``1e-6`` of the model's own (a primitive
+    fitted exactly, e.g. from fewer steps than features: its residuals vanish and ``Σ_k`` is
+    only its floor, so the scores are 0 or round-off), ``τ_k`` is the model's quantile, that
+    of a mean of ``w`` scores ``χ²(d_a)/d_a``: ``χ²_q(w d_a) / (w d_a)`` (``d_a``: action
+    channels). A vanishing threshold would call every step not fitted exactly novel, and
+    divide by zero in the novelty ratios.
     """
     pooled: list[list[np.ndarray]] = [[] for _ in range(n_primitives)]
     for x, z in zip(own_scores, labels, strict=True):
         for k, vals in _run_window_means(np.asarray(x, float), np.asarray(z), window):
             pooled[k].append(vals)
-    tau = np.empty(n_primitives)
+    dof = max(1, int(window)) * max(1, int(d_a))
+    model = float(chi2.ppf(quantile, dof)) / dof
+    tau = np.full(n_primitives, model)
     for k in range(n_primitives):
-        vals = np.concatenate(pooled[k]) if pooled[k] else np.array([1.0])
-        tau[k] = float(np.quantile(vals, quantile))
+        if pooled[k]:
+            q = float(np.quantile(np.concatenate(pooled[k]), quantile))
+            tau[k] = q if q > 1e-6 * model else model
     return tau
 
 

@@ -407,3 +407,26 @@ def test_supervised_novelty_thresholds_from_held_out_folds(switching):
     # fewer sequences than folds: in-sample
     three = SkillExtractor().fit(switching.S, switching.A, labels=switching.z)
     assert three.diagnostics_["novelty_scores"] == "in-sample"
+
+
+def test_exactly_fitted_primitive_gets_the_models_novelty_threshold():
+    # label 1 has 4 steps for 3 features: its fit is exact, its residuals round-off, Σ only its
+    # floor; its quantile of scores (3e-17 here) would call every step it does not fit exactly
+    # novel, and a zero one divided by zero in the novelty ratios
+    import warnings
+
+    from scipy.stats import chi2
+
+    rng = np.random.default_rng(0)
+    S = rng.normal(size=(300, 3))
+    z = np.zeros(300, int)
+    z[100:104] = 1
+    K = rng.normal(size=(2, 2, 3))
+    A = np.einsum("tij,tj->ti", K[z], S) + 0.01 * rng.normal(size=(300, 2)) * (z == 0)[:, None]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ext = SkillExtractor().fit([S], [A], labels=[z])
+    tau = ext.library_.thresholds
+    w, d_a = ext.library_.window, 2
+    assert tau[1] == pytest.approx(chi2.ppf(0.99, w * d_a) / (w * d_a))
+    assert 0.5 < tau[0] < 3  # the fitted one keeps its own quantile
