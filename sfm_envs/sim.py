@@ -70,7 +70,7 @@ GUI_OPTIONS = "--width=800 --height=600"
 #: ``configureDebugVisualizer`` flags set on a GUI connection: no side panels, no shadow pass,
 #: no RGB/depth/segmentation previews. With software OpenGL (Mesa llvmpipe, e.g. under Xvfb)
 #: frames are drawn faster and so are the physics calls, which wait for the renderer
-#: (benchmarks/results/gui_frame_rate.json, 3 runs under Xvfb: 38.7-47.8 -> 225.8-244.1 frames/s,
+#: (benchmarks/results/gui_frame_rate.json, 3 runs under Xvfb: 48.4-66.8 -> 230.3-241.4 frames/s,
 #: medians per environment; as history, commit ef00860 of 2026-12-16 measured 11-18 -> 93-165)
 GUI_VISUALIZER_FLAGS: dict[int, int] = {
     pybullet.COV_ENABLE_GUI: 0,
