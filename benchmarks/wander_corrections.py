@@ -30,7 +30,7 @@ rules, and BC is refitted on the demonstration plus every operator step so far (
 (``sfm_toolkit.corrections``: ``operator``, ``approved``, ``all``) after one round, on the
 validation arenas 100-111, for the given styles.
 
-Usage: ``nice python benchmarks/wander_corrections.py [--styles 0-9] [--workers 2]
+Usage: ``nice python benchmarks/wander_corrections.py [--styles 0-9] [--workers 2 | --ray [ADDRESS]]
 [--methods skill,bc]``; job results are kept in ``--work-dir`` and merged, so a run can be split
 (``--methods bc --styles 0-2``); ``--print`` prints the saved table; ``--smoke``: tiny sizes.
 """
@@ -340,7 +340,7 @@ def _saved_teacher(path: Path, arenas: list[int], minutes: float) -> dict[str, A
 
 
 def main() -> None:
-    from sfm_envs.parallel import run_tasks
+    from sfm_envs.parallel import add_engine_arguments, run_tasks
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--styles", default="0-9", help="style seeds, e.g. 0-9 or 3,5")
@@ -356,7 +356,7 @@ def main() -> None:
                    help="measure which correction steps count (validation arenas) instead")
     p.add_argument("--arenas", type=int, default=20)
     p.add_argument("--minutes", type=float, default=5.0)
-    p.add_argument("--workers", type=int, default=1)
+    add_engine_arguments(p, "demonstrations' jobs")
     p.add_argument("--work-dir", type=Path, default=Path("out/wander_corrections"))
     p.add_argument("--data-path", type=Path, default=None)
     p.add_argument("--ppo-curve", type=Path, default=Path("benchmarks/results/wander_ppo.json"))
@@ -398,9 +398,10 @@ def main() -> None:
     jobs = [{**base, "kind": k, "style": s, "demo_seed": a.demo_seed + s}
             for s in styles for k in kinds]
     print(f"# {len(styles)} demonstration(s), {kinds}, {len(arenas)} arenas x {a.minutes:g} "
-          f"min, sessions {a.session_minutes:g} min, {a.workers} worker(s); load average "
+          f"min, sessions {a.session_minutes:g} min, "
+          f"{f'Ray ({a.ray})' if a.ray else f'{a.workers} worker(s)'}; load average "
           f"{load0:.1f}", flush=True)
-    run_tasks(_run, jobs, workers=a.workers)
+    run_tasks(_run, jobs, workers=a.workers, ray=a.ray)
     # every job result in the work dir (earlier runs' too): one table
     done = [json.loads(f.read_text()) for f in sorted(a.work_dir.glob("*-style*.json"))]
     key = "teacher_validation" if a.compare_steps else "teacher"
@@ -416,7 +417,8 @@ def main() -> None:
             "ppo_curve": None if a.smoke else curve}
     data.setdefault("runs", []).append({
         "kinds": kinds, "styles": styles, "wall_s": time.perf_counter() - t0,
-        "workers": a.workers, "load_before": load0, "load_after": os.getloadavg()[0]})
+        "workers": a.workers, "ray": a.ray, "load_before": load0,
+        "load_after": os.getloadavg()[0]})
     report(data)
     data["stdout"] = cap.stop()
     save_result(NAME, data, DEPENDS_ON, a)

@@ -17,7 +17,8 @@ Targets per demonstration (against the teacher in the same arenas): coverage >= 
 teacher's, stalled <= 2 %, stuck (10-s rule) <= the teacher's + 2 points, collisions/min <=
 2 x the teacher's, all on at least 9 of the 10; stalled <= 5 % on every one.
 
-Usage: ``nice python benchmarks/wander_styles.py [--workers 2]`` (about 1.3 M environment steps);
+Usage: ``nice python benchmarks/wander_styles.py [--workers 2 | --ray [ADDRESS]]`` (about 1.3 M
+environment steps; the jobs run on `sfm_envs.parallel.run_tasks`);
 ``--print`` prints the saved table again; ``--smoke``: two short demonstrations, one short arena.
 """
 
@@ -127,6 +128,10 @@ def targets(s: dict[str, Any], t: dict[str, Any]) -> dict[str, bool]:
             "collisions": s["collisions_per_minute"] <= 2.0 * t["collisions_per_minute"]}
 
 
+def _engine(data: dict[str, Any]) -> str:
+    return f"Ray ({data['ray']})" if data.get("ray") else f"{data['workers']} worker(s)"
+
+
 def _fmt(v: float | None) -> str:
     return "nan" if v is None else f"{v:.1f}"
 
@@ -176,12 +181,12 @@ def report(data: dict[str, Any]) -> None:
     print(f"  stalled <= 5 % on every one: {'met' if every_stall5 else 'NOT met'}")
     all4 = sum(all(targets(d["summary"], t).values()) for d in data["demos"])
     print(f"  all four on {all4} of {n}; wall time {data['wall_s']:.0f} s "
-          f"({data['workers']} worker(s), load average {data['load_before']:.1f} -> "
+          f"({_engine(data)}, load average {data['load_before']:.1f} -> "
           f"{data['load_after']:.1f} on {os.cpu_count()} CPUs), {data['env_steps']} env steps")
 
 
 def main() -> None:
-    from sfm_envs.parallel import run_tasks
+    from sfm_envs.parallel import add_engine_arguments, run_tasks
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--styles", default="0-9", help="style seeds, e.g. 0-9 or 3,5")
@@ -195,7 +200,7 @@ def main() -> None:
                    help="JSON of extract() options over the defaults (empty: the defaults)")
     p.add_argument("--data-path", type=Path, default=None,
                    help="where the demonstrations go (default: a temporary folder)")
-    p.add_argument("--workers", type=int, default=1)
+    add_engine_arguments(p, "demonstrations' jobs (record, extract, score)")
     p.add_argument("--name", default=NAME, help="result name (another for trial runs)")
     p.add_argument("--print", action="store_true", help="print the saved result again")
     p.add_argument("--earlier", type=Path, default=None,
@@ -226,9 +231,9 @@ def main() -> None:
                                              for s, d in zip(styles, seeds, strict=True)]
     load0 = os.getloadavg()[0]
     print(f"# {len(styles)} demonstrations x {a.demo_steps} steps, {len(arenas)} arenas x "
-          f"{a.minutes:g} min, {a.workers} worker(s); load average {load0:.1f}", flush=True)
+          f"{a.minutes:g} min, {_engine(vars(a))}; load average {load0:.1f}", flush=True)
     t0 = time.perf_counter()
-    out = run_tasks(_run, jobs, workers=a.workers)
+    out = run_tasks(_run, jobs, workers=a.workers, ray=a.ray)
     wall = time.perf_counter() - t0
     from sfm_toolkit.wander_skills import WANDER_DEFAULTS
 
@@ -236,7 +241,7 @@ def main() -> None:
             "extraction": (WANDER_DEFAULTS.describe()
                            + (f", overridden by {extractor}" if extractor else "")),
             "extractor_overrides": extractor, "teacher": out[0], "demos": out[1:],
-            "wall_s": wall, "workers": a.workers, "load_before": load0,
+            "wall_s": wall, "workers": a.workers, "ray": a.ray, "load_before": load0,
             "load_after": os.getloadavg()[0],
             "env_steps": len(jobs) * len(arenas) * steps + len(styles) * a.demo_steps}
     if a.earlier is not None:
