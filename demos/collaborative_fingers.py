@@ -45,7 +45,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 import sfm_envs  # noqa: E402, F401  (registers the environments)
 from calibration import CollaborativeCalibrator, ShapeFromMotionCalibrator  # noqa: E402
-from sfm_envs.operators import make_operator  # noqa: E402
+from sfm_toolkit.finger_collaborative import record  # noqa: E402  (gauges, true wrenches)
 
 ENV_ID = "sfm_envs/FingerPress-v0"
 BINS = ((0.5, 5.0), (5.0, 15.0), (15.0, 30.5))
@@ -78,20 +78,6 @@ def perturb(F: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Believed reference forces: each rotated by ``REF_ANGLE`` about a random axis, all scaled
     by ``REF_SCALE``."""
     return np.array([REF_SCALE * rotation(rng.normal(size=3), REF_ANGLE) @ f for f in F])
-
-
-def record(env: gym.Env, seed: int, steps: int, **op_kwargs) -> dict[str, np.ndarray]:
-    """A pressing session: gauges ``za, zb (n, p)``, true wrenches ``wa, wb (n, 6)``."""
-    op = make_operator(env, "press", seed=seed, **op_kwargs)
-    obs, _ = env.reset(seed=seed)
-    out: dict[str, list] = {"za": [], "zb": [], "wa": [], "wb": []}
-    for _ in range(steps):
-        obs, *_, info = env.step(op.predict(obs)[0])
-        out["za"].append(obs["gauges_a"])
-        out["zb"].append(obs["gauges_b"])
-        out["wa"].append(info["wrench_a"])
-        out["wb"].append(info["wrench_b"])
-    return {k: np.array(v, dtype=float) for k, v in out.items()}
 
 
 def hold(env: gym.Env, action: np.ndarray, settle: int, average: int) -> tuple[np.ndarray, ...]:

@@ -51,10 +51,10 @@ def gravity_directions(rotations: np.ndarray) -> np.ndarray:
 
 
 def record(env: gym.Env, seed: int, steps: int, **op_kwargs) -> dict[str, np.ndarray]:
-    """A pressing session as ``demos.collaborative_fingers.record`` (same operator, same
-    samples): gauges ``za, zb (n, p)``, true wrenches ``wa, wb (n, 6)``, plus each sensor's
-    gravity direction ``ga, gb (n, 3)`` (from ``info["rotation_a"]``, ``["rotation_b"]``: the
-    fingers' kinematics)."""
+    """A pressing session of the scripted ``press`` operator (seeded ``seed``, ``op_kwargs`` to
+    it): gauges ``za, zb (n, p)``, true wrenches ``wa, wb (n, 6)`` and each sensor's gravity
+    direction ``ga, gb (n, 3)`` (from ``info["rotation_a"]``, ``["rotation_b"]``: the fingers'
+    kinematics). ``demos/collaborative_fingers.py`` records with it too."""
     op = make_operator(env, "press", seed=seed, **op_kwargs)
     obs, _ = env.reset(seed=seed)
     out: dict[str, list] = {k: [] for k in ("za", "zb", "wa", "wb", "ra", "rb")}
