@@ -54,6 +54,11 @@ def f4(v: float) -> str:
     return f"{v:.4f}"
 
 
+def _thousands(n: int) -> str:
+    """``409600`` as the docs write it, ``409 600``."""
+    return f"{int(n):,}".replace(",", " ")
+
+
 def count(v: float) -> str:
     return f"{int(v)}"
 
@@ -122,6 +127,22 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
     ("docs/wander_skill.md", "it collides more often than the teacher ({} against",
      "wander_skill", f"{WS}.collisions_per_minute", f2),
     ("README.md", "stuck {} % of the time", "wander_skill", f"{WS}.stuck_fraction_10s", pct),
+    # PPO's learning curve (benchmarks/wander_ppo.py) and its time to the skill's level
+    *[("docs/wander_skill.md", "{}", "wander_ppo", f"curve_rows.{i}", str) for i in range(11)],
+    ("docs/wander_skill.md", "PPO needs **{} environment steps", "wander_ppo",
+     "to_skill_level.steps", str),
+    ("docs/wander_skill.md", "* **the skill's ({} on this protocol)", "wander_ppo",
+     "to_skill_level.level", str),
+    ("docs/wander_skill.md", "on this protocol): {} steps", "wander_ppo", "to_skill_level.steps",
+     str),
+    ("docs/wander_skill.md", "steps, {} s of\n  training**", "wander_ppo",
+     "to_skill_level.train_wall_s", str),
+    ("docs/wander_skill.md", "Budget **1 M environment steps** ({} with", "wander_ppo",
+     "last.steps", _thousands),
+    ("docs/wander_skill.md", "rollouts): **{} s", "wander_ppo", "last.train_wall_s",
+     lambda v: f"{v:.0f}"),
+    ("docs/wander_skill.md", "| PPO, 1 M steps | {} env steps |", "wander_skill",
+     "methods.ppo.env_steps", _thousands),
     # the FingerPress pressing primitive (benchmarks/finger_skill.py; the operator's ± is over
     # its 5 starts, not saved in the summary)
     ("docs/skills.md", "| peak normal force | {} ±", "finger_skill", f"{FS}.skill_peak_N.0", f2),
@@ -179,9 +200,8 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
 ]
 
 # results made before provenance was kept: name -> where they came from (not checked for age)
-LEGACY = {
-    "wander_ppo": "benchmarks/wander_ppo.py --steps 1000000 (commits up to 956dd29)",
-}
+# (none since wander_ppo was re-run with provenance on 2026-12-23; its curve was identical)
+LEGACY: dict[str, str] = {}
 
 
 def _derived(name: str, data: dict[str, Any]) -> dict[str, Any]:
@@ -198,6 +218,22 @@ def _derived(name: str, data: dict[str, Any]) -> dict[str, Any]:
                 data["table1_rows"][f"{load}/{method}"] = (
                     f"{float(load):.2f} | {label} | {r['mean']:.3f} {r['error_pct']:.2f} "
                     f"{r['acc']:.4f}{minutes} |")
+    if name == "wander_ppo":  # docs/wander_skill.md section 4: the curve's table, row by row
+        data["curve_rows"] = [
+            f"| {_thousands(p['steps'])} | {p['train_wall_s']:.0f} | {p['coverage']:.3f} | "
+            f"{p['collisions_per_minute']:.2f} | {p['stalled_fraction']:.3f} | "
+            f"{p['stuck_fraction']:.3f} | "
+            f"{'-' if p['escape_median'] is None else format(p['escape_median'], '.1f')} |"
+            for p in data["curve"]]
+        skill = json.loads((RESULTS / "wander_skill.json").read_text())["methods"]["skill"]
+        level = skill["on_ppo_eval_protocol"]
+        hit = next(p for p in data["curve"] if p["coverage"] >= level["coverage"]
+                   and p["stuck_fraction"] <= level["stuck_fraction"])
+        data["to_skill_level"] = {"steps": _thousands(hit["steps"]),
+                                  "train_wall_s": round(hit["train_wall_s"]),
+                                  "level": f"coverage {level['coverage']:.3f}, stuck "
+                                           f"{level['stuck_fraction']:.3f}"}
+        data["last"] = data["curve"][-1]
     if name == "wander_skill":
         s = data["methods"]["skill"]
         steps = round(data["minutes"] * 60 / 0.05)
