@@ -31,13 +31,27 @@ load the environments).
     print(result.report())
 """
 
-from sfm_toolkit.calibrate import (
-    CalibrationResult,
-    SensorInfo,
-    calibrate_datasets,
-    load_groups,
-)
-from sfm_toolkit.calibrate_report import format_report
+from importlib import import_module
+from typing import Any
 
 __all__ = ["CalibrationResult", "SensorInfo", "calibrate_datasets", "format_report",
            "load_groups"]
+
+# Imported on first use (PEP 562), not with the package: ``calibration`` brings scipy.optimize,
+# about 1.6 s of start-up that a process importing only a skills module (every worker of
+# ``sfm_envs.parallel.run_tasks`` scoring a Wander skill) does not need.
+_WHERE = {"CalibrationResult": "sfm_toolkit.calibrate", "SensorInfo": "sfm_toolkit.calibrate",
+          "calibrate_datasets": "sfm_toolkit.calibrate", "load_groups": "sfm_toolkit.calibrate",
+          "format_report": "sfm_toolkit.calibrate_report"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WHERE:
+        value = getattr(import_module(_WHERE[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'sfm_toolkit' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
