@@ -127,6 +127,12 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
     ("docs/wander_skill.md", "it collides more often than the teacher ({} against",
      "wander_skill", f"{WS}.collisions_per_minute", f2),
     ("README.md", "stuck {} % of the time", "wander_skill", f"{WS}.stuck_fraction_10s", pct),
+    ("docs/wander_skill.md", "features comes close (coverage {},", "wander_skill",
+     "methods.bc.summary.coverage", f3),
+    ("docs/wander_skill.md", "features comes close (coverage 0.224, {} collisions", "wander_skill",
+     "methods.bc.summary.collisions_per_minute", f2),
+    ("docs/wander_skill.md", "| BC (the skill's features φ) | 5 min demo | 13 | {} |",
+     "wander_skill", "methods.bc.summary.coverage", f3),
     # PPO's learning curve (benchmarks/wander_ppo.py) and its time to the skill's level
     *[("docs/wander_skill.md", "{}", "wander_ppo", f"curve_rows.{i}", str) for i in range(11)],
     ("docs/wander_skill.md", "PPO needs **{} environment steps", "wander_ppo",
