@@ -133,6 +133,8 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
      "methods.bc.summary.collisions_per_minute", f2),
     ("docs/wander_skill.md", "| BC (the skill's features φ) | 5 min demo | 13 | {} |",
      "wander_skill", "methods.bc.summary.coverage", f3),
+    # the default extraction from ten demonstrators (benchmarks/wander_styles.py)
+    *[("docs/wander_skill.md", "{}", "wander_styles", f"table_rows.{i}", str) for i in range(10)],
     # PPO's learning curve (benchmarks/wander_ppo.py) and its time to the skill's level
     *[("docs/wander_skill.md", "{}", "wander_ppo", f"curve_rows.{i}", str) for i in range(11)],
     ("docs/wander_skill.md", "PPO needs **{} environment steps", "wander_ppo",
@@ -240,12 +242,24 @@ def _derived(name: str, data: dict[str, Any]) -> dict[str, Any]:
                                   "level": f"coverage {level['coverage']:.3f}, stuck "
                                            f"{level['stuck_fraction']:.3f}"}
         data["last"] = data["curve"][-1]
+    if name == "wander_styles":  # docs/wander_skill.md section 5: the item-2 table, row by row
+        data["table_rows"] = [_style_row(d) for d in data["demos"]]
     if name == "wander_skill":
         s = data["methods"]["skill"]
         steps = round(data["minutes"] * 60 / 0.05)
         s["summary"]["stalled_steps"] = round(sum(e["stalled_fraction"] * steps
                                                   for e in s["episodes"]))
     return data
+
+
+def _style_row(d: dict[str, Any]) -> str:
+    """A demonstration's row of the item-2 table, up to its escape median."""
+    f, s = d["style_fields"], d["summary"]
+    esc = "nan" if s["escape_median"] is None else f"{s['escape_median']:.1f}"
+    return (f"| {d['style']} | {f['cruise']:.2f} | {f['delay_steps']} | {f['turn_preference']} | "
+            f"{f['jam_time']:.1f} | {d['escapes']} ({d['by_jam_rule']}) | {s['coverage']:.3f} | "
+            f"{s['collisions_per_minute']:.2f} | {100 * s['stalled_fraction']:.2f} % | "
+            f"{100 * s['stuck_fraction_10s']:.2f} % | {esc} |")
 
 
 def _load(name: str) -> dict[str, Any]:
