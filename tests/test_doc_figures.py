@@ -135,6 +135,8 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
      "wander_skill", "methods.bc.summary.coverage", f3),
     # the default extraction from ten demonstrators (benchmarks/wander_styles.py)
     *[("docs/wander_skill.md", "{}", "wander_styles", f"table_rows.{i}", str) for i in range(10)],
+    *[("docs/wander_skill.md", "{}", "wander_demonstrators", f"table_rows.{i}", str)
+      for i in range(10)],
     # PPO's learning curve (benchmarks/wander_ppo.py) and its time to the skill's level
     *[("docs/wander_skill.md", "{}", "wander_ppo", f"curve_rows.{i}", str) for i in range(11)],
     ("docs/wander_skill.md", "PPO needs **{} environment steps", "wander_ppo",
@@ -244,6 +246,15 @@ def _derived(name: str, data: dict[str, Any]) -> dict[str, Any]:
         data["last"] = data["curve"][-1]
     if name == "wander_styles":  # docs/wander_skill.md section 5: the item-2 table, row by row
         data["table_rows"] = [_style_row(d) for d in data["demos"]]
+    if name == "wander_demonstrators":  # each demonstrator beside its skill (wander_styles)
+        skills = {d["style"]: d["summary"] for d in
+                  json.loads((RESULTS / "wander_styles.json").read_text())["data"]["demos"]}
+        data["table_rows"] = [
+            f"| {e['style']} | {m['coverage']:.3f} | {m['collisions_per_minute']:.2f} | "
+            f"{100 * m['stalled_fraction']:.2f} % | {100 * m['stuck_fraction_10s']:.2f} % | "
+            f"{skills[e['style']]['coverage'] / m['coverage']:.2f} | "
+            f"{skills[e['style']]['collisions_per_minute'] / m['collisions_per_minute']:.2f} |"
+            for e in data["styles"] for m in [e["summary"]]]
     if name == "wander_skill":
         s = data["methods"]["skill"]
         steps = round(data["minutes"] * 60 / 0.05)
