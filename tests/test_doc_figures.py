@@ -22,6 +22,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from benchmarks._results import stale
@@ -64,6 +65,7 @@ def count(v: float) -> str:
 
 
 REC = "recognition"
+KEYS = ("coverage", "collisions_per_minute", "stuck_fraction_10s", "stalled_fraction")
 GM, MATE = "replay.guarded_move", "replay.mating"
 WS = "methods.skill.summary"
 FC = "results.0\\.005.summary"  # finger_collaborative at the environment's 0.5 % nonlinearity
@@ -137,6 +139,10 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
     *[("docs/wander_skill.md", "{}", "wander_styles", f"table_rows.{i}", str) for i in range(10)],
     *[("docs/wander_skill.md", "{}", "wander_demonstrators", f"table_rows.{i}", str)
       for i in range(10)],
+    # corrections by teleoperation (benchmarks/wander_corrections.py)
+    ("docs/recording.md", "round 0 -> after the last round: {}.", "wander_corrections",
+     "skill_medians", str),
+    ("docs/recording.md", "does worse: {}; none meets", "wander_corrections", "bc_final", str),
     # PPO's learning curve (benchmarks/wander_ppo.py) and its time to the skill's level
     *[("docs/wander_skill.md", "{}", "wander_ppo", f"curve_rows.{i}", str) for i in range(11)],
     ("docs/wander_skill.md", "PPO needs **{} environment steps", "wander_ppo",
@@ -255,6 +261,23 @@ def _derived(name: str, data: dict[str, Any]) -> dict[str, Any]:
             f"{skills[e['style']]['coverage'] / m['coverage']:.2f} | "
             f"{skills[e['style']]['collisions_per_minute'] / m['collisions_per_minute']:.2f} |"
             for e in data["styles"] for m in [e["summary"]]]
+    if name == "wander_corrections":  # docs/recording.md: medians over the demonstrations
+        def final(kind: str, key: str, r: int) -> np.ndarray:
+            return np.array([j["rounds"][r]["summary"][key] for j in data["jobs"]
+                             if j["kind"] == kind])
+
+        first = {k: np.median(final("skill", k, 0)) for k in KEYS}
+        last = {k: np.median(final("skill", k, -1)) for k in KEYS}
+        data["skill_medians"] = (
+            f"coverage {first[KEYS[0]]:.3f} -> {last[KEYS[0]]:.3f}, collisions "
+            f"{first[KEYS[1]]:.2f} -> {last[KEYS[1]]:.2f} per minute, stuck (10 s) "
+            f"{100 * first[KEYS[2]]:.1f} % -> {100 * last[KEYS[2]]:.1f} %, stalled "
+            f"{100 * first[KEYS[3]]:.1f} % -> {100 * last[KEYS[3]]:.1f} %")
+        bc = {k: final("bc", k, -1) for k in KEYS}
+        data["bc_final"] = (
+            f"final coverage {bc[KEYS[0]].min():.3f}-{bc[KEYS[0]].max():.3f}, stuck (10 s) "
+            f"{100 * bc[KEYS[2]].min():.1f}-{100 * bc[KEYS[2]].max():.1f} %, collisions "
+            f"{bc[KEYS[1]].min():.2f}-{bc[KEYS[1]].max():.2f} per minute")
     if name == "wander_skill":
         s = data["methods"]["skill"]
         steps = round(data["minutes"] * 60 / 0.05)
