@@ -16,6 +16,7 @@ the commit that produced them and are not checked for staleness.
 
 from __future__ import annotations
 
+import functools
 import json
 import warnings
 from collections.abc import Callable
@@ -241,8 +242,8 @@ def _derived(name: str, data: dict[str, Any]) -> dict[str, Any]:
             f"{p['stuck_fraction']:.3f} | "
             f"{'-' if p['escape_median'] is None else format(p['escape_median'], '.1f')} |"
             for p in data["curve"]]
-        skill = json.loads((RESULTS / "wander_skill.json").read_text())["methods"]["skill"]
-        level = skill["on_ppo_eval_protocol"]
+        level = _load("wander_skill")["methods"]["skill"]["on_ppo_eval_protocol"]
+        # the rule of benchmarks/wander_skill.time_to_reach (importing it loads the simulator)
         hit = next(p for p in data["curve"] if p["coverage"] >= level["coverage"]
                    and p["stuck_fraction"] <= level["stuck_fraction"])
         data["to_skill_level"] = {"steps": _thousands(hit["steps"]),
@@ -253,8 +254,7 @@ def _derived(name: str, data: dict[str, Any]) -> dict[str, Any]:
     if name == "wander_styles":  # docs/wander_skill.md section 5: the item-2 table, row by row
         data["table_rows"] = [_style_row(d) for d in data["demos"]]
     if name == "wander_demonstrators":  # each demonstrator beside its skill (wander_styles)
-        skills = {d["style"]: d["summary"] for d in
-                  json.loads((RESULTS / "wander_styles.json").read_text())["data"]["demos"]}
+        skills = {d["style"]: d["summary"] for d in _load("wander_styles")["demos"]}
         data["table_rows"] = [
             f"| {e['style']} | {m['coverage']:.3f} | {m['collisions_per_minute']:.2f} | "
             f"{100 * m['stalled_fraction']:.2f} % | {100 * m['stuck_fraction_10s']:.2f} % | "
@@ -296,7 +296,10 @@ def _style_row(d: dict[str, Any]) -> str:
             f"{100 * s['stuck_fraction_10s']:.2f} % | {esc} |")
 
 
+@functools.cache
 def _load(name: str) -> dict[str, Any]:
+    """A result's figures with the derived ones, read once per session (122 checks read 15
+    files; the parametrised tests only read what this returns)."""
     path = RESULTS / f"{name}.json"
     if not path.is_file():  # not produced yet on this checkout: nothing to compare
         pytest.skip(f"{path.relative_to(ROOT)} missing: run the benchmark (docs/figures.md)")
