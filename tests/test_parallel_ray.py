@@ -53,7 +53,11 @@ def _auth_token(temp: str) -> dict[str, str]:
     path = Path(temp) / "auth_token"
     path.write_text(secrets.token_hex(32))
     path.chmod(0o600)
-    return {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(path)}
+    # the head's client proxy waits 30 s (Ray's default) for each client's own server to come
+    # up; inside a full `make test` on 2 cores it took longer twice in one run ("Starting Ray
+    # client server failed", its log empty), so the test cluster gives it 120 s
+    return {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(path),
+            "RAY_CLIENT_SERVER_CHECK_CHANNEL_TIMEOUT_S": "120"}
 
 
 def _stop(proc: subprocess.Popen) -> None:
