@@ -66,7 +66,6 @@ def count(v: float) -> str:
 
 
 REC = "recognition"
-KEYS = ("coverage", "collisions_per_minute", "stuck_fraction_10s", "stalled_fraction")
 GM, MATE = "replay.guarded_move", "replay.mating"
 WS = "methods.skill.summary"
 FC = "results.0\\.005.summary"  # finger_collaborative at the environment's 0.5 % nonlinearity
@@ -261,23 +260,28 @@ def _derived(name: str, data: dict[str, Any]) -> dict[str, Any]:
             f"{skills[e['style']]['coverage'] / m['coverage']:.2f} | "
             f"{skills[e['style']]['collisions_per_minute'] / m['collisions_per_minute']:.2f} |"
             for e in data["styles"] for m in [e["summary"]]]
-    if name == "wander_corrections":  # docs/recording.md: medians over the demonstrations
-        def final(kind: str, key: str, r: int) -> np.ndarray:
-            return np.array([j["rounds"][r]["summary"][key] for j in data["jobs"]
-                             if j["kind"] == kind])
+    if name == "wander_corrections":  # docs/recording.md: over the ten demonstrations, as the
+        # benchmark prints them ("final KEY: median ..., range ...")
+        def per_demo(kind: str, r: int) -> dict[str, np.ndarray]:
+            return {k: np.array([j["rounds"][r]["summary"][k] for j in data["jobs"]
+                                 if j["kind"] == kind])
+                    for k in ("coverage", "collisions_per_minute", "stuck_fraction_10s",
+                              "stalled_fraction")}
 
-        first = {k: np.median(final("skill", k, 0)) for k in KEYS}
-        last = {k: np.median(final("skill", k, -1)) for k in KEYS}
+        first, last, bc = per_demo("skill", 0), per_demo("skill", -1), per_demo("bc", -1)
+        m0 = {k: np.median(v) for k, v in first.items()}
+        m1 = {k: np.median(v) for k, v in last.items()}
         data["skill_medians"] = (
-            f"coverage {first[KEYS[0]]:.3f} -> {last[KEYS[0]]:.3f}, collisions "
-            f"{first[KEYS[1]]:.2f} -> {last[KEYS[1]]:.2f} per minute, stuck (10 s) "
-            f"{100 * first[KEYS[2]]:.1f} % -> {100 * last[KEYS[2]]:.1f} %, stalled "
-            f"{100 * first[KEYS[3]]:.1f} % -> {100 * last[KEYS[3]]:.1f} %")
-        bc = {k: final("bc", k, -1) for k in KEYS}
+            f"coverage {m0['coverage']:.3f} -> {m1['coverage']:.3f}, collisions "
+            f"{m0['collisions_per_minute']:.2f} -> {m1['collisions_per_minute']:.2f} per minute, "
+            f"stuck (10 s) {100 * m0['stuck_fraction_10s']:.1f} % -> "
+            f"{100 * m1['stuck_fraction_10s']:.1f} %, stalled "
+            f"{100 * m0['stalled_fraction']:.1f} % -> {100 * m1['stalled_fraction']:.1f} %")
+        cov, stuck, coll = bc["coverage"], bc["stuck_fraction_10s"], bc["collisions_per_minute"]
         data["bc_final"] = (
-            f"final coverage {bc[KEYS[0]].min():.3f}-{bc[KEYS[0]].max():.3f}, stuck (10 s) "
-            f"{100 * bc[KEYS[2]].min():.1f}-{100 * bc[KEYS[2]].max():.1f} %, collisions "
-            f"{bc[KEYS[1]].min():.2f}-{bc[KEYS[1]].max():.2f} per minute")
+            f"final coverage {cov.min():.3f}-{cov.max():.3f}, stuck (10 s) "
+            f"{100 * stuck.min():.1f}-{100 * stuck.max():.1f} %, collisions "
+            f"{coll.min():.2f}-{coll.max():.2f} per minute")
     if name == "wander_skill":
         s = data["methods"]["skill"]
         steps = round(data["minutes"] * 60 / 0.05)

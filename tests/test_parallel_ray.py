@@ -53,11 +53,13 @@ def _auth_token(temp: str) -> dict[str, str]:
     path = Path(temp) / "auth_token"
     path.write_text(secrets.token_hex(32))
     path.chmod(0o600)
-    # the head's client proxy waits 30 s (Ray's default) for each client's own server to come
-    # up; inside a full `make test` on 2 cores it took longer twice in one run ("Starting Ray
-    # client server failed", its log empty), so the test cluster gives it 120 s
-    return {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(path),
-            "RAY_CLIENT_SERVER_CHECK_CHANNEL_TIMEOUT_S": "120"}
+    return {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(path)}
+
+
+#: The head's client proxy waits 30 s (Ray's default) for each client's own server to come up;
+#: inside a full `make test` on 2 cores it took longer twice in one run ("Starting Ray client
+#: server failed", its log empty), so the test cluster gives it 120 s.
+CLIENT_SERVER_WAIT = {"RAY_CLIENT_SERVER_CHECK_CHANNEL_TIMEOUT_S": "120"}
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -103,7 +105,7 @@ def cluster() -> Iterator[Cluster]:
 
     temp = tempfile.mkdtemp(prefix="sfm-ray-", dir="/tmp")  # short: Ray's socket paths
     env = pytest.MonkeyPatch()
-    for k, v in _auth_token(temp).items():  # the nodes, this driver and the client's process
+    for k, v in {**_auth_token(temp), **CLIENT_SERVER_WAIT}.items():  # nodes, driver, client
         env.setenv(k, v)
     port, client_port = _free_port(), _free_port()
     address = f"127.0.0.1:{port}"
