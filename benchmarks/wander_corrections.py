@@ -355,6 +355,8 @@ def main() -> None:
     p.add_argument("--compare-steps", action="store_true",
                    help="measure which correction steps count (validation arenas) instead")
     p.add_argument("--arenas", type=int, default=20)
+    p.add_argument("--first-arena", type=int, default=0,
+                   help="score in arenas FIRST..FIRST+ARENAS-1 (another set for trials)")
     p.add_argument("--minutes", type=float, default=5.0)
     add_engine_arguments(p, "demonstrations' jobs")
     p.add_argument("--work-dir", type=Path, default=Path("out/wander_corrections"))
@@ -377,7 +379,8 @@ def main() -> None:
     for part in a.styles.split(","):
         lo, _, hi = part.partition("-")
         styles += list(range(int(lo), int(hi or lo) + 1))
-    arenas = VALIDATION[:a.arenas] if a.compare_steps else list(range(a.arenas))
+    scored = list(range(a.first_arena, a.first_arena + a.arenas))
+    arenas = VALIDATION[:a.arenas] if a.compare_steps else scored
     steps = int(round(a.minutes * 60 / 0.05))
     data_path = a.data_path or Path(tempfile.mkdtemp(prefix="wander_corrections"))
     curve = None
@@ -411,7 +414,7 @@ def main() -> None:
             previous = load_result(NAME, results_dir(a))["data"]
         except (FileNotFoundError, KeyError, ValueError):
             previous = {}
-    data = {**previous, "arenas": list(range(a.arenas)), "minutes": a.minutes,
+    data = {**previous, "arenas": scored, "minutes": a.minutes,
             "session_minutes": a.session_minutes, "episodes_per_session": a.episodes,
             "correction_steps": a.correction_steps, key: teacher, "jobs": done,
             "ppo_curve": None if a.smoke else curve}

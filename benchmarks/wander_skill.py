@@ -233,8 +233,10 @@ def main() -> None:
                             "needs": f"{demo_s / 60:.1f} min demonstration",
                             "demo_seconds": demo_s, "train_wall_s": fit_wall})
     if "bc" in methods:
+        import torch
         from skill_baselines import fit_bc
 
+        torch.set_num_threads(1)  # as the corrections benchmark: BC's figures depend on it
         F, A = demonstration_features(res.sequences, res.library)
         t0 = time.perf_counter()
         bc = fit_bc(F, A)

@@ -115,6 +115,8 @@ class SkillExtractor:
         and does not return to it before the successor's shortest run
         (:mod:`primordial.gate`: duration limits), e.g. a skill backing into a wall behind it
         with the bumper still pressed turns, as its demonstrator did, instead of pushing on.
+        With labels, the shortest runs are taken in the fully labelled sequences when others
+        are only partly labelled (corrections: a takeover's runs do not lower them).
 
     Fitted attributes
     -----------------
@@ -260,8 +262,11 @@ class SkillExtractor:
         tau = novelty_thresholds(own, zp, k, window, self.novelty_quantile, d_a)
         nov_pen, nov_evidence = calibrate_novelty_penalty(
             [o / tau[z] for o, z in zip(own, zp, strict=True)], penalty / d_a)
+        full = [z for z in z_list if np.all(z >= 0)]  # the demonstrations (gate: why)
         gate = (ObservationGate.fit([F for F, _, _ in pieces], zp, k, f_scale, gate_cols,
-                                    duration_factor=self.gate_durations)
+                                    duration_factor=self.gate_durations,
+                                    duration_labels=full if 0 < len(full) < len(z_list)
+                                    else None)
                 if k > 1 else None)
         self.library_ = PrimitiveLibrary(
             prims, obs_keys=None if keys is None else list(keys), obs_dims=dims, lags=lags,

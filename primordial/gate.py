@@ -24,10 +24,15 @@ steps is handed over to ``argmax_(j != p) A_pj P(z_t = j | φ_≤t)`` (the demon
 successor the features favour), and that the gate then does not return to ``p`` before the
 successor has run its ``l``. ``ObservationGate.fit(duration_factor=f)`` sets ``L_k = ceil(f ·
 longest training run of k)`` and ``l_k`` = the shortest training run of ``k`` that neither
-starts nor ends a sequence. The demonstrator's timing then bounds what the features cannot: a
-skill backing into a wall behind it (the bumper pressed, so its features keep saying "back
-up"), or turning in place against one, goes on once it has done so longer than the
-demonstrator ever did, instead of pushing for ever. The minimum only closes the way back: a
+starts nor ends a sequence; with ``duration_labels``, the shortest such run in those sequences
+(a label with none there keeps its shortest over all). The extraction passes its fully labelled
+sequences, the demonstrations, when some are only partly labelled (corrections, where only the
+operator's steps count): a takeover's runs are the operator's reaction to the policy's trouble,
+not the demonstrated timing, and a minimum over runs can only fall as they are added (on Wander
+it fell to 1 step of cruise after two rounds). The demonstrator's timing then bounds what the
+features cannot: a skill backing into a wall behind it (the bumper pressed, so its features
+keep saying "back up"), or turning in place against one, goes on once it has done so longer
+than the demonstrator ever did, instead of pushing for ever. The minimum only closes the way back: a
 successor that meets a new contact may still hand over to the third primitive at once (a
 minimum on every primitive kept a cruise running into a wall for its 12 s; measured on
 Wander). The filtered posteriors (recognition, :meth:`filter`) are the chain's, limits or not.
@@ -110,11 +115,13 @@ class ObservationGate:
     @classmethod
     def fit(cls, features: Sequence[np.ndarray], labels: Sequence[np.ndarray], n_primitives: int,
             scale: np.ndarray, columns: Sequence[int] | None = None,
-            duration_factor: float | None = None) -> ObservationGate:
+            duration_factor: float | None = None,
+            duration_labels: Sequence[np.ndarray] | None = None) -> ObservationGate:
         """Fit on raw features ``[Φ_i (T_i, d_f)]`` with training labels ``[z_i (T_i,)]`` and
         divisors ``scale (d_f,)``; ``columns``: the feature columns ``J`` the gate reads
         (``None``: all); ``duration_factor`` ``f``: duration limits ``L_k = ceil(f · longest
-        run of k)`` and ``l_k`` its shortest inner run (module docstring; ``None``: none)."""
+        run of k)`` and ``l_k`` its shortest inner run (module docstring; ``None``: none),
+        taken in ``duration_labels`` ``[z_j (T_j,)]`` where given (``None``: ``labels``)."""
         cols = None if columns is None else np.asarray(columns, dtype=int).reshape(-1)
         scale = np.asarray(scale, dtype=np.float64)
         U = np.concatenate(features) / scale
@@ -150,6 +157,9 @@ class ObservationGate:
                 raise ValueError(f"duration_factor={duration_factor!r}: a number >= 1 (times the "
                                  "longest demonstrated run), or None for no limit.")
             shortest, most = run_lengths(labels, n_primitives)
+            if duration_labels is not None:
+                own, _ = run_lengths(duration_labels, n_primitives)
+                shortest = np.where(own > 0, own, shortest)
             longest = np.ceil(f * most).astype(int)
         return cls(means, covs, np.log(prior), stay, scale, trans, init, cols, shortest,
                    longest)

@@ -130,3 +130,31 @@ def test_extractor_option_reaches_the_gate_and_the_metadata():
     lib = SkillExtractor(gate_durations=1.0, fit="ls").fit([S], [A], labels=[z]).library_
     assert lib.metadata["gate_durations"] == 1.0
     assert lib.gate_model.max_duration.tolist() == run_lengths([z], 3)[1].tolist()
+
+
+def test_partly_labelled_sequences_do_not_lower_the_shortest_runs():
+    """Corrections: a sequence labelled only on the operator's steps (-1 elsewhere) with runs
+    shorter than any demonstrated leaves the demonstration's shortest runs as they were; its
+    longer runs still raise the longest. Alone (nothing fully labelled) its runs count."""
+    rng = np.random.default_rng(3)
+    z = _labels(rng, 2000)
+    zc = np.full(400, -1)
+    zc[100:112] = [0, 1, 1, 1, 2, 2, 0, 0, 0, 0, 0, 0]  # a takeover: 3 steps of 1, 2 of 2
+    zc[200:260] = 1  # a 60-step run of 1: longer than any demonstrated (20-30)
+    zc[260:262] = 2
+
+    def fit(labels: list[np.ndarray]) -> ObservationGate:
+        S = [np.eye(3)[np.maximum(lab, 0)] + 0.05 * rng.normal(size=(lab.size, 3))
+             for lab in labels]
+        A = [s @ np.array([[1.0, 0.0], [0.0, 1.0], [1.0, -1.0]]) for s in S]
+        return SkillExtractor(gate_durations=1.0, fit="ls").fit(S, A, labels=labels
+                                                                ).library_.gate_model
+
+    demo_short, demo_long = run_lengths([z], 3)
+    both = fit([z, zc])
+    assert both.min_duration.tolist() == demo_short.tolist()
+    assert both.max_duration[1] == 60 > demo_long[1]
+    pieces = [zc[100:112], zc[200:262]]  # what the gate is fitted on: the labelled runs
+    alone = fit([zc])
+    assert alone.min_duration.tolist() == run_lengths(pieces, 3)[0].tolist()
+    assert alone.min_duration[1] == 3
