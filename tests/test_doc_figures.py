@@ -124,17 +124,15 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
      f"{WS}.coverage", f3),
     ("docs/wander_skill.md", "stalls on {} of its", "wander_skill",
      f"{WS}.stalled_steps", count),
-    ("docs/wander_skill.md", "| **skill** (recipe, demo seed 500) | 5 min demo | 1 | **{}**",
-     "wander_skill", f"{WS}.coverage", f3),
+    ("docs/wander_skill.md", "| **skill** (recipe, demo seed 500) | 5 min demo | {}",
+     "wander_skill", "methods.skill.table_head", str),
     ("docs/wander_skill.md", "it collides more often than the teacher ({} against",
      "wander_skill", f"{WS}.collisions_per_minute", f2),
     ("README.md", "stuck {} % of the time", "wander_skill", f"{WS}.stuck_fraction_10s", pct),
-    ("docs/wander_skill.md", "features comes close (coverage {},", "wander_skill",
-     "methods.bc.summary.coverage", f3),
-    ("docs/wander_skill.md", "features comes close (coverage 0.224, {} collisions", "wander_skill",
-     "methods.bc.summary.collisions_per_minute", f2),
-    ("docs/wander_skill.md", "| BC (the skill's features φ) | 5 min demo | 13 | {} |",
-     "wander_skill", "methods.bc.summary.coverage", f3),
+    ("docs/wander_skill.md", "features comes close (coverage {} by the 10-s rule)",
+     "wander_skill", "methods.bc.close", str),
+    ("docs/wander_skill.md", "| BC (the skill's features φ) | 5 min demo | {} |",
+     "wander_skill", "methods.bc.table_head", str),
     # the default extraction from ten demonstrators (benchmarks/wander_styles.py)
     *[("docs/wander_skill.md", "{}", "wander_styles", f"table_rows.{i}", str) for i in range(10)],
     *[("docs/wander_skill.md", "{}", "wander_demonstrators", f"table_rows.{i}", str)
@@ -147,6 +145,10 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
     *[("docs/wander_skill.md", "{}", "wander_ppo", f"curve_rows.{i}", str) for i in range(11)],
     ("docs/wander_skill.md", "PPO needs **{} environment steps", "wander_ppo",
      "to_skill_level.steps", str),
+    ("README.md", "PPO needs {} k environment steps", "wander_ppo", "to_skill_level.steps_k",
+     str),
+    ("docs/wander_skill.md", "PPO's final point (1 M steps: {} /", "wander_ppo",
+     "last.coverage", f3),
     ("docs/wander_skill.md", "* **the skill's ({} on this protocol)", "wander_ppo",
      "to_skill_level.level", str),
     ("docs/wander_skill.md", "on this protocol): {} steps", "wander_ppo", "to_skill_level.steps",
@@ -246,6 +248,7 @@ def _derived(name: str, data: dict[str, Any]) -> dict[str, Any]:
         hit = next(p for p in data["curve"] if p["coverage"] >= level["coverage"]
                    and p["stuck_fraction"] <= level["stuck_fraction"])
         data["to_skill_level"] = {"steps": _thousands(hit["steps"]),
+                                  "steps_k": f"{hit['steps'] / 1000:.0f}",
                                   "train_wall_s": round(hit["train_wall_s"]),
                                   "level": f"coverage {level['coverage']:.3f}, stuck "
                                            f"{level['stuck_fraction']:.3f}"}
@@ -287,6 +290,14 @@ def _derived(name: str, data: dict[str, Any]) -> dict[str, Any]:
         steps = round(data["minutes"] * 60 / 0.05)
         s["summary"]["stalled_steps"] = round(sum(e["stalled_fraction"] * steps
                                                   for e in s["episodes"]))
+        b = data["methods"]["bc"]["summary"]
+        data["methods"]["bc"]["close"] = (
+            f"{b['coverage']:.3f}, {b['collisions_per_minute']:.2f} collisions per minute, "
+            f"stuck {100 * b['stuck_fraction_10s']:.1f} %")
+        for m, bold in (("skill", "**"), ("bc", "")):  # the methods table: wall s, coverage
+            r = data["methods"][m]
+            r["table_head"] = (f"{r['train_wall_s']:.0f} | {bold}{r['summary']['coverage']:.3f}"
+                               f"{bold}")
     return data
 
 
