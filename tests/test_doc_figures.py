@@ -175,12 +175,12 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
      count),
     # the GUI frame rate (benchmarks/gui_frame_rate.py)
     *[("README.md", text, "gui_frame_rate", f"summary.sfm_envs/{env}-v0.{setting}.fps.median", f1)
-      for text, env, setting in (("draws {} / 69.5", "PumaWrist", "old"),
-                                 ("/ {} / 89.9 frames per second", "Wander", "old"),
-                                 ("draws 92.8 / 69.5 / {} frames", "FingerPress", "old"),
-                                 ("and {} / 247.5", "PumaWrist", "new"),
-                                 ("and 244.7 / {} / 232.2", "Wander", "new"),
-                                 ("/ 247.5 / {} with the new", "FingerPress", "new"))],
+      for text, env, setting in (("draws {} / 61.5", "PumaWrist", "old"),
+                                 ("/ {} / 79.4 frames per second", "Wander", "old"),
+                                 ("draws 78.9 / 61.5 / {} frames", "FingerPress", "old"),
+                                 ("and {} / 246.3 / 236.5 with the new", "PumaWrist", "new"),
+                                 ("and 244.3 / {} / 236.5", "Wander", "new"),
+                                 ("/ 246.3 / {} with the new", "FingerPress", "new"))],
     # the fingertips' collaborative claim (benchmarks/finger_collaborative.py)
     ("docs/design.md", "| SfM, 1 kg | {}±", "finger_collaborative",
      f"{FC}.SfM 1 kg.mean.0.3", f4),

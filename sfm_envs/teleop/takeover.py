@@ -146,18 +146,20 @@ class ScriptedTakeover(Takeover):
 
     ``device`` is the teacher as a :class:`~sfm_envs.teleop.base.ScriptedDevice` (its operator
     has a public ``mode``); distances in m, ``clear_steps`` steps. The defaults: take over at
-    0.25 m, where the teacher's own avoidance (``avoid_distance`` 0.4 m) already steers hard,
-    and hand back beyond 0.4 m, where it no longer steers. Taking over only at 0.1 m (the
-    earlier default) taught the skill what to do once nearly touching, not how to keep away:
-    on styles 20-29's demonstrations, validation arenas 100-105, after two rounds the median
-    collisions were 1.00 per minute against 0.68 at 0.25 m (``docs/recording.md``).
+    0.3 m, well inside the teacher's own avoidance (``avoid_distance`` 0.4 m, where it steers
+    harder the closer it gets), and hand back beyond 0.5 m, once it has stopped steering away.
+    Taking over only at 0.1 m (the first default) taught the skill what to do once nearly
+    touching, not how to keep away. Chosen on styles 20-29's demonstrations in validation
+    arenas 100-105 (``docs/recording.md``): after two rounds, 0.1 / 0.3 m left 1.05
+    collisions per minute (median) and no demonstration meeting every target, 0.25 / 0.4 m
+    0.68 and none, 0.3 / 0.5 m 0.73 and two.
     """
 
     name = "takeover:scripted"
     ESCAPE_MODES = ("back", "turn")
 
     def __init__(self, env: gym.Env, policy: PolicySpec, device: ScriptedDevice,
-                 take_distance: float = 0.25, clear_distance: float = 0.4,
+                 take_distance: float = 0.3, clear_distance: float = 0.5,
                  clear_steps: int = 10) -> None:
         base = env.unwrapped
         if not hasattr(getattr(device, "operator", None), "mode") or \
