@@ -105,8 +105,11 @@ class ObservationGate:
                 or not np.isclose(self.initial.sum(), 1.0)):
             raise ValueError("transitions rows and initial must be positive probabilities "
                              "summing to 1; refit the gate (ObservationGate.fit).")
-        off = self.transitions * (1.0 - np.eye(k))
-        self._successor = np.log(np.maximum(off, 1e-300)) if k > 1 else np.zeros((1, 1))
+        # log A_pj off the diagonal, -inf on it: a hand-over at L_p must leave p however far
+        # the features lie from every Gaussian (a floor such as log 1e-300 = -691 loses to a
+        # log-posterior gap of thousands, and p was handed over to itself)
+        self._successor = (np.where(np.eye(k, dtype=bool), -np.inf, np.log(self.transitions))
+                           if k > 1 else np.zeros((1, 1)))
 
     @property
     def n_primitives(self) -> int:

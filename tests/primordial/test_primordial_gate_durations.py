@@ -76,6 +76,21 @@ def test_limits_hold_whatever_the_features_say():
     assert np.all(_chosen(unlimited, F) == 1)
 
 
+def test_a_hand_over_leaves_even_when_the_features_lie_far_out():
+    """Features far from every Gaussian (a bumper pressed from behind, on Wander): the
+    log-posteriors differ by thousands of nats. At its limit the primitive is still handed
+    over, and kept out for the successor's shortest run (it once handed over to itself, so a
+    skill backing into a wall backed on for ever in runs of L)."""
+    gate, _, _ = _gate(duration_factor=1.0)
+    F = np.tile([0.0, 300.0, 0.0], (200, 1))
+    log_post = np.sort(gate.step(None, F[:1])[0])
+    assert log_post[-1] - log_post[-2] > 1e3
+    runs = _runs(_chosen(gate, F))
+    (p, n), (j, m) = runs[0], runs[1]
+    assert n == gate.max_duration[p] and j != p and m >= gate.min_duration[j] > 1
+    assert runs[2] == runs[0]  # then back: the features still say p
+
+
 def test_after_a_hand_over_only_the_way_back_is_closed():
     """Handed over 1 -> 2, the gate may still go on to 0 at once if the features say so; only
     the return to 1 waits for 2's shortest run."""
