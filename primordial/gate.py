@@ -36,6 +36,18 @@ than the demonstrator ever did, instead of pushing for ever. The minimum only cl
 successor that meets a new contact may still hand over to the third primitive at once (a
 minimum on every primitive kept a cruise running into a wall for its 12 s; measured on
 Wander). The filtered posteriors (recognition, :meth:`filter`) are the chain's, limits or not.
+
+Out of distribution (with limits; :meth:`ObservationGate.out_of_distribution`): where the
+scaled features lie outside every primitive's Gaussian, the smallest Mahalanobis distance
+``min_k (u - μ_k)ᵀ Σ_k⁻¹ (u - μ_k)`` above the ``χ²_(d_g)`` quantile ``OOD_QUANTILE``, the
+posterior's ranking comes from the Gaussians' far tails, not from anything demonstrated. The
+choice then trusts the demonstrated timing instead: at a limit ``p`` is handed over to
+``argmax_(j != p) A_pj`` alone, and a successor handed over to keeps running while the features
+stay out, at most ``L_p`` steps (as long as the primitive it came from may run). On Wander the
+case is a skill that backed into a wall and turned with the bumper still pressed: the features
+say "back up" and it backed and turned in a cycle; now cruise takes over and drives off the
+wall. Unbounded, the hold kept a cruise pushing against a wall for its whole ``L`` (measured,
+docs/wander_skill.md).
 """
 
 from __future__ import annotations
@@ -45,11 +57,14 @@ from typing import Any
 
 import numpy as np
 from scipy.special import logsumexp
+from scipy.stats import chi2
 
 __all__ = ["ObservationGate", "label_process"]
 
 #: Variance added to each scaled feature's covariance (scaled spread = 1).
 GATE_RIDGE = 1e-3
+#: ``χ²`` quantile beyond which the features are out of every primitive's distribution.
+OOD_QUANTILE = 0.999
 
 
 class ObservationGate:
@@ -179,6 +194,13 @@ class ObservationGate:
             out[:, k] = self._lognorm[k] - 0.5 * (W * W).sum(0)
         return out
 
+    def out_of_distribution(self, F: np.ndarray) -> np.ndarray:
+        """``(T,)`` bool: the scaled features of ``F (T, d_f)`` lie outside every primitive's
+        Gaussian (smallest Mahalanobis ``d²`` above the ``χ²_(d_g)`` quantile
+        :data:`OOD_QUANTILE`; module docstring)."""
+        d2 = 2.0 * (self._lognorm[None, :] - self.log_likelihood(F))
+        return d2.min(axis=1) > chi2.ppf(OOD_QUANTILE, self.means.shape[1])
+
     def initial_state(self) -> np.ndarray:
         """``log α_(-1) (K,)``: the prior, before any observation."""
         return self.log_prior.copy()
@@ -203,14 +225,15 @@ class ObservationGate:
         """``P(z_t | φ_≤t) (B, K)`` of a :meth:`step` state."""
         return np.exp(state)
 
-    def choose(self, log_post: np.ndarray, state: np.ndarray | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
+    def choose(self, log_post: np.ndarray, state: np.ndarray | None = None,
+               out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The primitive to run ``z (B,)`` and the choice state ``(B, 3)`` int for the next
         step, from the filter's ``log P(z_t | φ_≤t) (B, K)`` (a :meth:`step` state) and the
         choice state of ``t - 1`` (``None``: an episode start; a row with ``z = -1``: that
         environment starts). A state row is ``(z, steps z has run, the primitive z was handed
-        over from at a limit or -1)``. Without duration limits: the most probable primitive
-        (module docstring)."""
+        over from at a limit or -1)``. ``out (B,)`` bool: the features are out of distribution
+        (:meth:`out_of_distribution`; ``None``: in). Without duration limits: the most probable
+        primitive (module docstring)."""
         z = np.argmax(log_post, axis=1)
         fresh = np.stack([z, np.ones_like(z), np.full_like(z, -1)], axis=1)
         if state is None or not self.max_duration.any():
@@ -225,8 +248,13 @@ class ObservationGate:
             lp = log_post[ban].copy()
             lp[np.arange(lp.shape[0]), banned[ban]] = -np.inf
             z[ban] = np.argmax(lp, axis=1)
+        out = np.zeros(z.shape, dtype=bool) if out is None else np.asarray(out, dtype=bool)
+        came = np.where(banned >= 0, banned, 0)
+        hold = going & ~over & (banned >= 0) & out & (c < self.max_duration[came])
+        z[hold] = q[hold]
         if np.any(over):
-            z[over] = np.argmax(self._successor[q[over]] + log_post[over], axis=1)
+            lp = np.where(out[over, None], 0.0, log_post[over])
+            z[over] = np.argmax(self._successor[q[over]] + lp, axis=1)
         same = going & ~over & (z == q)
         out = np.stack([z, np.where(same, c + 1, 1),
                         np.where(over, q, np.where(same, banned, -1))], axis=1)

@@ -162,7 +162,8 @@ class LibraryPolicy:
             if chosen is not None and np.any(start):
                 chosen = chosen.copy()
                 chosen[start, 0] = -1
-            z, self._choice = gate.choose(self._alpha, chosen)
+            out = gate.out_of_distribution(F) if gate.max_duration.any() else None
+            z, self._choice = gate.choose(self._alpha, chosen, out)
         A = np.empty((B, lib.d_a))
         for k in np.unique(z):
             m = z == k

@@ -41,12 +41,14 @@ def test_run_lengths_take_the_shortest_inner_run_and_the_longest_of_all():
     assert short.tolist() == [3, 2, 0] and long_.tolist() == [5, 2, 2]
 
 
-def _chosen(gate: ObservationGate, F: np.ndarray) -> np.ndarray:
-    """What the policy runs on ``F (T, d_f)``: filter, then :meth:`ObservationGate.choose`."""
+def _chosen(gate: ObservationGate, F: np.ndarray, ood: bool = False) -> np.ndarray:
+    """What the policy runs on ``F (T, d_f)``: filter, then :meth:`ObservationGate.choose`
+    (``ood``: told where the features are out of distribution, as the policy does)."""
     state, choice, out = None, None, []
     for t in range(len(F)):
         state = gate.step(state, F[t:t + 1])
-        z, choice = gate.choose(state, choice)
+        flags = gate.out_of_distribution(F[t:t + 1]) if ood else None
+        z, choice = gate.choose(state, choice, flags)
         out.append(int(z[0]))
     return np.array(out)
 
@@ -173,3 +175,46 @@ def test_partly_labelled_sequences_do_not_lower_the_shortest_runs():
     alone = fit([zc])
     assert alone.min_duration.tolist() == run_lengths(pieces, 3)[0].tolist()
     assert alone.min_duration[1] == 3
+
+
+def test_out_of_distribution_is_the_chi_square_tail_of_the_nearest_gaussian():
+    gate, F, _ = _gate(duration_factor=1.0)
+    # the demonstrated features: about 1 in 1000 steps beyond the 0.999 quantile
+    assert gate.out_of_distribution(F).mean() < 0.005
+    assert gate.out_of_distribution(np.array([[0.0, 300.0, 0.0], [0.0, 3.0, 0.0]])).tolist() \
+        == [True, False]
+
+
+def test_out_of_distribution_the_demonstrated_successor_takes_over_and_holds():
+    """Far-out features that favour one primitive p (a bumper pressed from behind): at p's
+    limit the gate follows the demonstrated chain (p -> argmax_j A_pj) whatever they say,
+    holds the successor while they stay out for at most L_p steps (or its own limit), and only
+    then lets them choose again. Told nothing (the previous test) it hands p over to the
+    successor the features favour and returns to p; within distribution nothing changes."""
+    gate, _, _ = _gate(duration_factor=1.0)
+    L, A = gate.max_duration, gate.transitions
+    F = np.tile([0.0, 300.0, 0.0], (200, 1))
+    runs = _runs(_chosen(gate, F, ood=True))
+    p = runs[0][0]
+    j = int(np.argmax(np.where(np.arange(3) == p, -1.0, A[p])))
+    assert runs[0] == (p, L[p]) and runs[1] == (j, min(L[p], L[j]))
+    told_nothing = _runs(_chosen(gate, F))
+    assert told_nothing[1][0] != j and told_nothing[2] == told_nothing[0]  # the cycle
+    calm, F_in, _ = _gate(duration_factor=1.0)
+    np.testing.assert_array_equal(_chosen(calm, F_in[:600], ood=True), _chosen(calm, F_in[:600]))
+
+
+def test_the_hold_ends_with_the_predecessor_s_longest_run():
+    gate, _, _ = _gate(duration_factor=1.0)
+    L = gate.max_duration
+    state = np.log(np.array([[0.1, 0.8, 0.1]]))
+    out = np.array([True])
+    z, choice = gate.choose(state, np.array([[2, L[2], -1]]), out)
+    assert z[0] == 0 and choice[0].tolist() == [0, 1, 2]  # 2 -> 0 by the chain (A_20)
+    for c in range(1, L[2]):
+        z, choice = gate.choose(state, choice, out)
+        assert z[0] == 0 and choice[0, 1] == c + 1  # held: the features say 1
+    z, _ = gate.choose(state, choice, out)
+    assert z[0] == 1  # held for L_2 steps: the features choose again
+    z, _ = gate.choose(state, np.array([[0, 1, 2]]), np.array([False]))
+    assert z[0] == 1  # back in distribution: no hold
