@@ -100,6 +100,7 @@ class ObservationGate:
         d = self.means.shape[1]
         self._lognorm = (-np.sum(np.log(np.diagonal(self._chol, axis1=1, axis2=2)), axis=1)
                          - 0.5 * d * np.log(2 * np.pi))
+        self._ood_d2 = float(chi2.ppf(OOD_QUANTILE, d))  # the smallest d² that is "out"
         off = (1.0 - self.stay) / (k - 1) if k > 1 else 0.0
         self._logP = np.log(np.where(np.eye(k, dtype=bool), self.stay if k > 1 else 1.0,
                                      max(off, 1e-300)))
@@ -194,23 +195,27 @@ class ObservationGate:
             out[:, k] = self._lognorm[k] - 0.5 * (W * W).sum(0)
         return out
 
-    def out_of_distribution(self, F: np.ndarray) -> np.ndarray:
+    def out_of_distribution(self, F: np.ndarray, log_likelihood: np.ndarray | None = None
+                            ) -> np.ndarray:
         """``(T,)`` bool: the scaled features of ``F (T, d_f)`` lie outside every primitive's
         Gaussian (smallest Mahalanobis ``d²`` above the ``χ²_(d_g)`` quantile
-        :data:`OOD_QUANTILE`; module docstring)."""
-        d2 = 2.0 * (self._lognorm[None, :] - self.log_likelihood(F))
-        return d2.min(axis=1) > chi2.ppf(OOD_QUANTILE, self.means.shape[1])
+        :data:`OOD_QUANTILE`; module docstring). ``log_likelihood``: :meth:`log_likelihood`
+        of ``F`` when already computed."""
+        ll = self.log_likelihood(F) if log_likelihood is None else log_likelihood
+        return (2.0 * (self._lognorm[None, :] - ll)).min(axis=1) > self._ood_d2
 
     def initial_state(self) -> np.ndarray:
         """``log α_(-1) (K,)``: the prior, before any observation."""
         return self.log_prior.copy()
 
     def step(self, state: np.ndarray | None, F: np.ndarray,
-             start: np.ndarray | None = None) -> np.ndarray:
+             start: np.ndarray | None = None, log_likelihood: np.ndarray | None = None
+             ) -> np.ndarray:
         """One filter step for a batch: the state after features ``F (B, d_f)`` from the one
         before (``None``: episode start, the prior; ``start (B,)`` bool: restart those rows).
-        The state is ``log α (B, K)``; :meth:`posterior` reads it."""
-        ll = self.log_likelihood(F)
+        The state is ``log α (B, K)``; :meth:`posterior` reads it. ``log_likelihood``:
+        :meth:`log_likelihood` of ``F`` when already computed."""
+        ll = self.log_likelihood(F) if log_likelihood is None else log_likelihood
         if state is not None and start is not None and np.any(start):
             state = state.copy()
             state[np.asarray(start, dtype=bool)] = self.log_prior
@@ -226,12 +231,12 @@ class ObservationGate:
         return np.exp(state)
 
     def choose(self, log_post: np.ndarray, state: np.ndarray | None = None,
-               out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+               outside: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The primitive to run ``z (B,)`` and the choice state ``(B, 3)`` int for the next
         step, from the filter's ``log P(z_t | φ_≤t) (B, K)`` (a :meth:`step` state) and the
         choice state of ``t - 1`` (``None``: an episode start; a row with ``z = -1``: that
         environment starts). A state row is ``(z, steps z has run, the primitive z was handed
-        over from at a limit or -1)``. ``out (B,)`` bool: the features are out of distribution
+        over from at a limit or -1)``. ``outside (B,)`` bool: the features are out of distribution
         (:meth:`out_of_distribution`; ``None``: in). Without duration limits: the most probable
         primitive (module docstring)."""
         z = np.argmax(log_post, axis=1)
@@ -248,12 +253,13 @@ class ObservationGate:
             lp = log_post[ban].copy()
             lp[np.arange(lp.shape[0]), banned[ban]] = -np.inf
             z[ban] = np.argmax(lp, axis=1)
-        out = np.zeros(z.shape, dtype=bool) if out is None else np.asarray(out, dtype=bool)
+        outside = (np.zeros(z.shape, dtype=bool) if outside is None
+                   else np.asarray(outside, dtype=bool))
         came = np.where(banned >= 0, banned, 0)
-        hold = going & ~over & (banned >= 0) & out & (c < self.max_duration[came])
+        hold = going & ~over & (banned >= 0) & outside & (c < self.max_duration[came])
         z[hold] = q[hold]
         if np.any(over):
-            lp = np.where(out[over, None], 0.0, log_post[over])
+            lp = np.where(outside[over, None], 0.0, log_post[over])
             z[over] = np.argmax(self._successor[q[over]] + lp, axis=1)
         same = going & ~over & (z == q)
         out = np.stack([z, np.where(same, c + 1, 1),

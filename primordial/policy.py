@@ -157,13 +157,16 @@ class LibraryPolicy:
             prev = self._alpha
             if prev is not None and prev.shape[0] != B:
                 prev = None
-            self._alpha = gate.step(prev, F, start)
+            # the likelihood once per step: the filter and the out-of-distribution test share it
+            ll = gate.log_likelihood(F)
+            self._alpha = gate.step(prev, F, start, log_likelihood=ll)
             chosen = None if prev is None else self._choice
             if chosen is not None and np.any(start):
                 chosen = chosen.copy()
                 chosen[start, 0] = -1
-            out = gate.out_of_distribution(F) if gate.max_duration.any() else None
-            z, self._choice = gate.choose(self._alpha, chosen, out)
+            outside = (gate.out_of_distribution(F, log_likelihood=ll)
+                       if gate.max_duration.any() else None)
+            z, self._choice = gate.choose(self._alpha, chosen, outside)
         A = np.empty((B, lib.d_a))
         for k in np.unique(z):
             m = z == k
