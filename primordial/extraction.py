@@ -47,6 +47,7 @@ from primordial.features import TRACE_PREFIX, FeatureMap
 from primordial.gate import ObservationGate
 from primordial.least_squares import RIDGE, ridge_units
 from primordial.library import PrimitiveLibrary
+from primordial.modes import split_modes
 from primordial.primitive import check_fit, fit_primitive, resolve_rank
 from primordial.recognition import (
     NOVELTY_QUANTILE,
@@ -117,6 +118,11 @@ class SkillExtractor:
         with the bumper still pressed turns, as its demonstrator did, instead of pushing on.
         With labels, the shortest runs are taken in the fully labelled sequences when others
         are only partly labelled (corrections: a takeover's runs do not lower them).
+    split_modes: ``None`` (default) or a separation ``s > 0``: with labels, a label whose runs
+        act in ways more than ``s`` within-run standard deviations apart becomes one primitive
+        per way, named ``NAME/1``, ``NAME/2``, ... (:mod:`primordial.modes`), e.g. the turns of
+        an escape to the left and to the right, a choice made at the turn's start that no
+        memoryless map holds but the gate's state does. ``labels_`` then numbers the ways.
 
     Fitted attributes
     -----------------
@@ -147,6 +153,7 @@ class SkillExtractor:
         ridge: float = RIDGE,
         action_envelope: float | None = None,
         gate_durations: float | None = None,
+        split_modes: float | None = None,
     ) -> None:
         self.obs_keys = obs_keys
         self.lags = lags
@@ -164,6 +171,7 @@ class SkillExtractor:
         self.ridge = ridge
         self.action_envelope = action_envelope
         self.gate_durations = gate_durations
+        self.split_modes = split_modes
 
     def fit(self, observations: Any, actions: Any = None,
             labels: Sequence[Any] | None = None) -> SkillExtractor:
@@ -190,6 +198,8 @@ class SkillExtractor:
         d_a = A_list[0].shape[1]
         n_total = sum(S.shape[0] for S in S_list)
         given = None if labels is None else _check_labels(labels, S_list)
+        if given is None and self.split_modes is not None:
+            raise PrimordialError("split_modes splits labels: give labels, or split_modes=None.")
         s_scale, s_const = robust_scale(np.concatenate(S_list)[:, :d_s])
         a_scale, a_const = robust_scale(np.concatenate(A_list))
         if fmap is None:
@@ -226,9 +236,12 @@ class SkillExtractor:
             names: list[str | None] = [None] * (max(int(z.max()) for z in z_list) + 1)
         else:
             z_list, names = given
-            inliers = [z >= 0 for z in z_list]
             seg_diag = {"supervised": True, "labels": names,
                         "unlabelled_steps": int(sum(int((z < 0).sum()) for z in z_list))}
+            if self.split_modes is not None:
+                z_list, names, parents = split_modes(z_list, A_list, names, self.split_modes)
+                seg_diag["ways"] = {"names": names, "of_label": parents}
+            inliers = [z >= 0 for z in z_list]
         k = len(names)
         Fc, Ac = np.concatenate(F_list), np.concatenate(A_list)
         zc = np.where(np.concatenate(inliers), np.concatenate(z_list), -1)
@@ -276,7 +289,8 @@ class SkillExtractor:
                       "supervised": given is not None, "rank": self.rank,
                       "gate_keys": None if self.gate_keys is None else list(self.gate_keys),
                       "fit": fit_kind, "ridge": ridge, "action_envelope": envelope_q,
-                      "gate_durations": self.gate_durations},
+                      "gate_durations": self.gate_durations,
+                      "split_modes": self.split_modes},
         )
         self.labels_ = z_list
         self.diagnostics_ = {

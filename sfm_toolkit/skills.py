@@ -283,7 +283,10 @@ def library_from_labels(seqs: Sequence[Any], lags: Sequence[int] = (0,),
     ext = SkillExtractor(obs_keys=keys, lags=list(lags), **extractor_kwargs).fit(
         seqs, labels=[np.asarray(sq.labels, dtype=str) for sq in seqs])
     lib = ext.library_
-    lib.metadata[PRIMITIVE_LABELS] = [p.name for p in lib]
+    seg = ext.diagnostics_["segmentation"]
+    ways = seg.get("ways")  # split_modes: each way's primitive carries its label's steps
+    lib.metadata[PRIMITIVE_LABELS] = ([p.name for p in lib] if ways is None else
+                                      [seg["labels"][c] for c in ways["of_label"]])
     return lib
 
 
