@@ -198,6 +198,7 @@ class SkillExtractor:
         d_a = A_list[0].shape[1]
         n_total = sum(S.shape[0] for S in S_list)
         given = None if labels is None else _check_labels(labels, S_list)
+        ways = None  # the label each primitive is a way of (split_modes)
         if given is None and self.split_modes is not None:
             raise PrimordialError("split_modes splits labels: give labels, or split_modes=None.")
         s_scale, s_const = robust_scale(np.concatenate(S_list)[:, :d_s])
@@ -241,6 +242,7 @@ class SkillExtractor:
             if self.split_modes is not None:
                 z_list, names, parents = split_modes(z_list, A_list, names, self.split_modes)
                 seg_diag["ways"] = {"names": names, "of_label": parents}
+                ways = parents
             inliers = [z >= 0 for z in z_list]
         k = len(names)
         Fc, Ac = np.concatenate(F_list), np.concatenate(A_list)
@@ -279,7 +281,7 @@ class SkillExtractor:
         gate = (ObservationGate.fit([F for F, _, _ in pieces], zp, k, f_scale, gate_cols,
                                     duration_factor=self.gate_durations,
                                     duration_labels=full if 0 < len(full) < len(z_list)
-                                    else None)
+                                    else None, groups=ways)
                 if k > 1 else None)
         self.library_ = PrimitiveLibrary(
             prims, obs_keys=None if keys is None else list(keys), obs_dims=dims, lags=lags,

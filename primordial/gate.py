@@ -48,6 +48,17 @@ case is a skill that backed into a wall and turned with the bumper still pressed
 say "back up" and it backed and turned in a cycle; now cruise takes over and drives off the
 wall. Unbounded, the hold kept a cruise pushing against a wall for its whole ``L`` (measured,
 docs/wander_skill.md).
+
+Ways of one label (optional: ``groups g (K,)``, the label of each primitive; from
+``SkillExtractor(split_modes=)``, :mod:`primordial.modes`): primitives that are ways of one
+label (a turn to the left and one to the right) share that label's Gaussian, and in the filter
+the label stays with ``ρ``, each way only with itself, and is left for each other label with
+``(1 - ρ)/(G - 1)`` spread over its ways (so the labels' filtered probabilities are those of
+the chain over labels). The choice picks the label (its ways' probabilities summed), then the
+way: the one running if it is a way of that label, else the predecessor's most frequent
+demonstrated successor among them (``A``; at a start ``π⁰``), held for the label's whole run.
+The features cannot tell the ways apart (the choice of way is not in them), so it is the choice
+state that holds it. Duration limits and bans act on labels: a hand-over leaves the label.
 """
 
 from __future__ import annotations
@@ -83,7 +94,8 @@ class ObservationGate:
                  stay: float, scale: np.ndarray, transitions: np.ndarray | None = None,
                  initial: np.ndarray | None = None, features: Sequence[int] | None = None,
                  min_duration: Sequence[int] | None = None,
-                 max_duration: Sequence[int] | None = None) -> None:
+                 max_duration: Sequence[int] | None = None,
+                 groups: Sequence[int] | None = None) -> None:
         self.means = np.asarray(means, dtype=np.float64)
         self.features = None if features is None else np.asarray(features, dtype=int).reshape(-1)
         if self.features is not None and (self.features.shape != (self.means.shape[1],)
@@ -101,9 +113,9 @@ class ObservationGate:
         self._lognorm = (-np.sum(np.log(np.diagonal(self._chol, axis1=1, axis2=2)), axis=1)
                          - 0.5 * d * np.log(2 * np.pi))
         self._ood_d2 = float(chi2.ppf(OOD_QUANTILE, d))  # the smallest d² that is "out"
-        off = (1.0 - self.stay) / (k - 1) if k > 1 else 0.0
-        self._logP = np.log(np.where(np.eye(k, dtype=bool), self.stay if k > 1 else 1.0,
-                                     max(off, 1e-300)))
+        self.groups = _groups(groups, k)
+        self._tied = bool(np.any(self.groups != np.arange(k)))
+        self._logP = _sticky_chain(self.stay, self.groups)
         self.transitions = (np.exp(self._logP) if transitions is None
                             else np.asarray(transitions, dtype=np.float64))
         self.initial = (np.exp(self.log_prior) if initial is None
@@ -124,8 +136,12 @@ class ObservationGate:
         # log A_pj off the diagonal, -inf on it: a hand-over at L_p must leave p however far
         # the features lie from every Gaussian (a floor such as log 1e-300 = -691 loses to a
         # log-posterior gap of thousands, and p was handed over to itself)
-        self._successor = (np.where(np.eye(k, dtype=bool), -np.inf, np.log(self.transitions))
-                           if k > 1 else np.zeros((1, 1)))
+        same = self.groups[:, None] == self.groups[None, :]
+        self._successor = (np.where(same, -np.inf, np.log(self.transitions))
+                           if self.groups.max() > 0 else np.zeros((k, k)))
+        # where a label's way is chosen on entry: log A from the previous primitive, log π⁰
+        # at a start (row K)
+        self._entry = np.log(np.vstack([self.transitions, self.initial]))
 
     @property
     def n_primitives(self) -> int:
@@ -135,12 +151,15 @@ class ObservationGate:
     def fit(cls, features: Sequence[np.ndarray], labels: Sequence[np.ndarray], n_primitives: int,
             scale: np.ndarray, columns: Sequence[int] | None = None,
             duration_factor: float | None = None,
-            duration_labels: Sequence[np.ndarray] | None = None) -> ObservationGate:
+            duration_labels: Sequence[np.ndarray] | None = None,
+            groups: Sequence[int] | None = None) -> ObservationGate:
         """Fit on raw features ``[Φ_i (T_i, d_f)]`` with training labels ``[z_i (T_i,)]`` and
         divisors ``scale (d_f,)``; ``columns``: the feature columns ``J`` the gate reads
         (``None``: all); ``duration_factor`` ``f``: duration limits ``L_k = ceil(f · longest
         run of k)`` and ``l_k`` its shortest inner run (module docstring; ``None``: none),
-        taken in ``duration_labels`` ``[z_j (T_j,)]`` where given (``None``: ``labels``)."""
+        taken in ``duration_labels`` ``[z_j (T_j,)]`` where given (``None``: ``labels``);
+        ``groups (K,)``: the label each primitive is a way of (module docstring; ``None``: each
+        its own), whose Gaussian its ways share."""
         cols = None if columns is None else np.asarray(columns, dtype=int).reshape(-1)
         scale = np.asarray(scale, dtype=np.float64)
         U = np.concatenate(features) / scale
@@ -155,9 +174,10 @@ class ObservationGate:
         means = np.zeros((n_primitives, d))
         covs = np.zeros((n_primitives, d, d))
         counts = np.zeros(n_primitives)
+        tied = _groups(groups, n_primitives)
         for k in range(n_primitives):
-            Uk = U[z == k]
-            counts[k] = Uk.shape[0]
+            Uk = U[np.isin(z, np.flatnonzero(tied == tied[k]))]
+            counts[k] = np.sum(z == k)
             if Uk.shape[0] == 0:
                 means[k], covs[k] = U.mean(0), np.cov(U.T).reshape(d, d)
             else:
@@ -181,7 +201,7 @@ class ObservationGate:
                 shortest = np.where(own > 0, own, shortest)
             longest = np.ceil(f * most).astype(int)
         return cls(means, covs, np.log(prior), stay, scale, trans, init, cols, shortest,
-                   longest)
+                   longest, tied)
 
     def log_likelihood(self, F: np.ndarray) -> np.ndarray:
         """``log N(u_t; μ_k, Σ_k)`` ``(T, K)`` for raw features ``F (T, d_f)``."""
@@ -239,7 +259,9 @@ class ObservationGate:
         over from at a limit or -1)``. ``outside (B,)`` bool: the features are out of distribution
         (:meth:`out_of_distribution`; ``None``: in). Without duration limits: the most probable
         primitive (module docstring)."""
-        z = np.argmax(log_post, axis=1)
+        prev = (np.full(log_post.shape[0], -1) if state is None
+                else np.asarray(state)[:, 0].astype(int))
+        z = self._pick(log_post, prev)
         fresh = np.stack([z, np.ones_like(z), np.full_like(z, -1)], axis=1)
         if state is None or not self.max_duration.any():
             return z, fresh
@@ -250,9 +272,9 @@ class ObservationGate:
         # after a hand-over, not back to where it came from within the successor's shortest run
         ban = going & ~over & (banned >= 0) & (c < self.min_duration[q])
         if np.any(ban):
-            lp = log_post[ban].copy()
-            lp[np.arange(lp.shape[0]), banned[ban]] = -np.inf
-            z[ban] = np.argmax(lp, axis=1)
+            lp = np.where(self.groups[None, :] == self.groups[banned[ban]][:, None], -np.inf,
+                          log_post[ban])
+            z[ban] = self._pick(lp, p[ban])
         outside = (np.zeros(z.shape, dtype=bool) if outside is None
                    else np.asarray(outside, dtype=bool))
         came = np.where(banned >= 0, banned, 0)
@@ -260,11 +282,26 @@ class ObservationGate:
         z[hold] = q[hold]
         if np.any(over):
             lp = np.where(outside[over, None], 0.0, log_post[over])
-            z[over] = np.argmax(self._successor[q[over]] + lp, axis=1)
+            z[over] = self._pick(self._successor[q[over]] + lp, p[over])
         same = going & ~over & (z == q)
         out = np.stack([z, np.where(same, c + 1, 1),
                         np.where(over, q, np.where(same, banned, -1))], axis=1)
         return z, out
+
+    def _pick(self, X: np.ndarray, prev: np.ndarray) -> np.ndarray:
+        """``(n,)`` the primitive of the most probable label under the scores ``X (n, K)``
+        (log-probabilities, ``-inf``: excluded), and of its ways the running one ``prev (n,)``
+        (``-1``: none) or else the most frequent successor of ``prev`` (module docstring)."""
+        if not self._tied:
+            return np.argmax(X, axis=1)
+        k = self.n_primitives
+        with np.errstate(divide="ignore"):
+            label = np.stack([logsumexp(X[:, self.groups == g], axis=1)
+                              for g in range(self.groups.max() + 1)], axis=1)
+        ok = (self.groups[None, :] == np.argmax(label, axis=1)[:, None]) & (X > -np.inf)
+        way = np.where(ok, self._entry[np.where(prev < 0, k, prev)], -np.inf)
+        return np.argmax(np.where(ok & (np.arange(k)[None, :] == prev[:, None]), np.inf, way),
+                         axis=1)
 
     def filter(self, F: np.ndarray) -> np.ndarray:
         """Filtered posteriors ``P(z_t | φ_≤t) (T, K)`` of one sequence ``F (T, d_f)``."""
@@ -291,13 +328,39 @@ class ObservationGate:
                 "initial": self.initial.tolist(),
                 "features": None if self.features is None else self.features.tolist(),
                 "min_duration": self.min_duration.tolist() if self.min_duration.any() else None,
-                "max_duration": self.max_duration.tolist() if self.max_duration.any() else None}
+                "max_duration": self.max_duration.tolist() if self.max_duration.any() else None,
+                "groups": self.groups.tolist() if self._tied else None}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> ObservationGate:
         return cls(d["means"], d["covs"], d["log_prior"], d["stay"], d["scale"],
                    d.get("transitions"), d.get("initial"), d.get("features"),
-                   d.get("min_duration"), d.get("max_duration"))
+                   d.get("min_duration"), d.get("max_duration"), d.get("groups"))
+
+
+def _groups(v: Sequence[int] | None, k: int) -> np.ndarray:
+    """``(k,)`` the label of each primitive, ``0..G-1`` each used (``None``: each its own)."""
+    g = np.arange(k) if v is None else np.asarray(v)
+    if g.shape != (k,) or not np.issubdtype(g.dtype, np.integer) or \
+            not np.array_equal(np.unique(g), np.arange(g.max() + 1 if k else 0)):
+        raise ValueError(f"groups {np.asarray(v).tolist()}: expected {k} ints numbering the "
+                         "labels 0..G-1, each used (the label of each primitive).")
+    return g.astype(int)
+
+
+def _sticky_chain(stay: float, groups: np.ndarray) -> np.ndarray:
+    """``log P (K, K)`` of the filter's chain: a primitive stays with ``ρ``; a label is left for
+    each other one with ``(1 - ρ)/(G - 1)``, spread evenly over its ways; ways of one label
+    never follow each other (each primitive its own label: the plain sticky chain)."""
+    k, n_labels = groups.size, int(groups.max()) + 1 if groups.size else 0
+    ways = np.bincount(groups, minlength=n_labels)
+    if n_labels < 2:
+        P = np.where(np.eye(k, dtype=bool), 1.0, 0.0)
+    else:
+        P = np.where(groups[:, None] == groups[None, :], 0.0,
+                     (1.0 - stay) / (n_labels - 1) / ways[groups][None, :])
+        np.fill_diagonal(P, stay)
+    return np.log(np.maximum(P, 1e-300))
 
 
 def _steps(v: Sequence[int] | None, k: int, name: str) -> np.ndarray:

@@ -8,6 +8,7 @@
                [--fit tls|ls] [--ridge LAMBDA] [--rank R|full] [--gate-keys K1,trace:K2,...]
                [--hinges KEY:K1,K2,...[;KEY:...]] [--traces KEY:T1,T2,...[;KEY:...]]
                [--minima KEY:I1,I2,...[;KEY:...]] [--action-envelope Q] [--gate-durations F]
+               [--split-modes S]
                [--correction-steps operator|approved|all]
     sfm-skills recognize DATASET_ID skills.json [--data-path DIR]
     sfm-skills replay ENV_ID skills.json [--episodes N] [--seed S] [--render human|rgb_array]
@@ -31,7 +32,9 @@ TLS rank; ``--gate-keys`` the keys the gate reads (``trace:KEY`` for a key's tra
 ``--action-envelope 0.01`` keeps each primitive's actions within the 1-99 % quantiles of its
 demonstrated ones along their principal axes; ``--gate-durations 1`` makes the gate hand a primitive
 over to its demonstrated successor once it has run as long as its longest demonstrated run (1.5:
-half as long again). It prints the feature map, the fit and the primitives (rank = excited sensor
+half as long again); ``--split-modes 8`` fits one primitive per way of a label whose runs
+act more than 8 within-run standard deviations apart (a turn to the left and one to the right:
+:mod:`primordial.modes`). It prints the feature map, the fit and the primitives (rank = excited sensor
 directions, steps, residual) and writes the library JSON.
 A dataset recorded with ``sfm-record --policy`` (an operator taking over from a policy: actor
 flags) is a corrections dataset: only its steps that ``--correction-steps`` keeps count
@@ -177,6 +180,10 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--gate-durations", type=float, default=None, metavar="F",
                     help="the gate hands a primitive over once it has run F times its longest "
                          "demonstrated run, e.g. 1 (default: no limit)")
+    ex.add_argument("--split-modes", type=float, default=None, metavar="S",
+                    help="one primitive per way of a label whose runs act more than S "
+                         "within-run standard deviations apart, e.g. 8 (a turn either way; "
+                         "default: one per label)")
     ex.add_argument("--correction-steps", choices=("operator", "approved", "all"),
                     default="operator",
                     help="of a corrections dataset (sfm-record --policy: actor flags), the "
@@ -222,6 +229,8 @@ def _extract_options(args: argparse.Namespace, fit: str) -> dict[str, Any]:
         options["action_envelope"] = args.action_envelope
     if args.gate_durations is not None:
         options["gate_durations"] = args.gate_durations
+    if args.split_modes is not None:
+        options["split_modes"] = args.split_modes
     for name in ("hinges", "traces"):
         merged: dict[str, list[float]] = {}
         for part in getattr(args, name) or []:

@@ -351,12 +351,16 @@ class ExtractionResult:
                     "longest demonstrated run ("
                     + ", ".join(map(str, lib.gate_model.max_duration.tolist())) + " steps)"),
                  f"{len(lib)} primitive(s) "
-                 + ("(one per recorded label)" if self.use_labels else "(unsupervised)") + ":"]
+                 + (("(one per recorded label" + (
+                     "" if lib.metadata.get("split_modes") is None else
+                     f"; a label's runs more than {lib.metadata['split_modes']:g} within-run "
+                     "sigmas apart in action: one per way") + ")")
+                    if self.use_labels else "(unsupervised)") + ":"]
         for k, p in enumerate(lib):
             shape = (f"rank {p.rank_} (excited sensor directions), {p.n_samples_} steps, gap "
                      f"{p.gap_:.1f}" if fit == "tls" else
                      f"{p.rank_} excited feature directions, {p.n_samples_} steps")
-            lines.append(f"  [{k}] {names[k] or '?':<14} {shape}, residual rms "
+            lines.append(f"  [{k}] {p.name or names[k] or '?':<14} {shape}, residual rms "
                          f"{float(np.sqrt(np.mean(p.residual_rms_ ** 2))):.4f}")
         return "\n".join(lines + [f"warning: {w}" for w in self.warnings()])
 
@@ -407,6 +411,8 @@ def _resolve(dataset_ids: str | Sequence[str], data_path: str | os.PathLike | No
         {"obs_keys": d.obs_keys, "lags": d.lags, "use_labels": d.use_labels}
     settings = {k: base[k] if v is None else v for k, v in given.items()}
     options = {**(dict(d.extractor) if d is not None else {}), **extractor_kwargs}
+    if not settings["use_labels"] and "split_modes" not in extractor_kwargs:
+        options.pop("split_modes", None)  # a default of the labelled fit (it splits labels)
     overridden = [] if d is None else (
         [k for k, v in given.items() if v is not None and _norm(v) != _norm(base[k])]
         + [k for k, v in extractor_kwargs.items() if _norm(d.extractor.get(k)) != _norm(v)])
@@ -448,7 +454,8 @@ def extract(
     way: ``fit="tls"|"ls"``, ``ridge``, ``hinges={key: knots}``, ``traces={key: taus}`` (a key
     outside ``obs_keys`` is loaded too, for gate-only traces), ``rank``, ``gate_keys``
     (``"trace:KEY"`` for a key's traces), ``minima={key: [[i, ...], ...]}`` (a group's minimum
-    joins the key's values), ``action_envelope``, ``gate_durations``.
+    joins the key's values), ``action_envelope``, ``gate_durations``, ``split_modes`` (a
+    label's ways: one primitive each, ``metadata["primitive_labels"]`` still the label).
 
     A dataset recorded with a policy that an operator took over (``sfm-record --policy``: actor
     flags) counts only with the steps ``correction_steps`` keeps (:mod:`sfm_toolkit.corrections`:

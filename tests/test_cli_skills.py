@@ -276,7 +276,8 @@ def test_wander_hinges_traces_and_ls_from_the_command_line(wander_data, tmp_path
     lib = PrimitiveLibrary.load(path)
     assert lib.input_keys == ("ranges", "bump", "stalled", "wheel_speed")
     assert len(lib.metadata["first_observation"]) == lib.d_s == 18  # the obs keys only
-    assert [p.name for p in lib] == ["cruise", "back", "turn"]
+    # one escape turns each way: a primitive per way (the Wander default split_modes)
+    assert [p.name for p in lib] == ["cruise", "back", "turn/1", "turn/2"]
     assert all(np.all(p.K_[:, -2:] == 0.0) for p in lib)  # wheel_speed's trace: gate only
     assert lib.gate_model.features.tolist() == list(range(56, 62))
     assert lib.feature_map.minima == {"ranges": ((0, 1, 15), (7, 8, 9))}
@@ -290,3 +291,19 @@ def test_wander_hinges_traces_and_ls_from_the_command_line(wander_data, tmp_path
                          "--env-kwargs", '{"max_episode_steps": 200}')
     assert code == 0, err
     assert "arena 7:" in out and "steps acted by each primitive: cruise" in out
+
+
+def test_split_modes_is_a_default_and_an_option(wander_data, tmp_path, capsys):
+    """Wander's default fits a turn primitive per way; --split-modes overrides the separation."""
+    path = tmp_path / "ways.json"
+    code, out, err = run(capsys, "extract", WANDER_DEMO, "-o", path, "--data-path", wander_data)
+    assert code == 0, err
+    assert "more than 8 within-run sigmas apart in action: one per way" in out
+    assert "[2] turn/1" in out and "[3] turn/2" in out
+    code, out, err = run(capsys, "extract", WANDER_DEMO, "-o", path, "--split-modes", "1e9",
+                         "--data-path", wander_data)
+    assert code == 0, err
+    assert "overridden: split_modes" in out
+    lib = PrimitiveLibrary.load(path)
+    assert [p.name for p in lib] == ["cruise", "back", "turn"]
+    assert lib.metadata["split_modes"] == 1e9
