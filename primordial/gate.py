@@ -187,7 +187,11 @@ class ObservationGate:
             covs[k] += GATE_RIDGE * np.eye(d)
         n_switch = sum(int(np.sum(zi[1:] != zi[:-1])) for zi in labels)
         stay = float(np.clip(1.0 - (n_switch + 1) / z.size, 0.5, 0.999))
-        prior = (counts + 1.0) / (counts.sum() + n_primitives)
+        # a label's prior (counts + 1) / (N + G), shared by its ways in proportion (counts + 1)
+        n_ways = np.bincount(tied)[tied]
+        label_counts = np.bincount(tied, weights=counts)[tied]
+        prior = ((label_counts + 1.0) / (counts.sum() + tied.max() + 1)
+                 * (counts + 1.0) / (label_counts + n_ways))
         trans, init = label_process(labels, n_primitives)
         shortest = longest = None
         if duration_factor is not None:

@@ -8,7 +8,8 @@ turn) with gains that flip its sign as the view changes. One primitive per way h
 the gate's state instead: the filter stays with the way it entered, as the demonstrated
 transitions (counted per way) say.
 
-The rule (:func:`split_modes`), for each label with at least two runs (maximal stretches of it):
+The rule (:func:`split_modes`), for each label with at least ``2 MIN_RUNS`` runs (maximal stretches
+of it):
 the runs' mean actions ``ā_r (d_a,)`` are projected on their first principal axis ``u`` (weighted
 by the run lengths ``n_r``), and the best cut of the sorted projections into two groups (weighted
 two-means, exact in one dimension) is kept when the groups' mean actions are more than
@@ -16,7 +17,9 @@ two-means, exact in one dimension) is kept when the groups' mean actions are mor
 
     |m_1 - m_2| > separation · s_w,    s_w² = Σ_r Σ_(t ∈ r) (u · (a_t - ā_r))² / Σ_r (n_r - 1)
 
-and each group holds at least ``min_steps`` steps; each group is then split again by the same rule.
+and each group holds at least ``MIN_RUNS`` runs and ``min_steps`` steps (one run is a one-off,
+not a way the demonstrator acts: a 5-step cruise at an episode's start, split off, became a
+primitive of its own); each group is then split again by the same rule.
 Actions that vary within a run as much as between runs (a cruise steering as it goes) stay one
 primitive; noise-free actions have ``s_w = 0``, so any two distinct run means split.
 """
@@ -27,10 +30,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["MIN_STEPS", "label_runs", "split_modes"]
+__all__ = ["MIN_RUNS", "MIN_STEPS", "label_runs", "split_modes"]
 
 #: The fewest steps a way must hold to become a primitive of its own.
 MIN_STEPS = 3
+#: The fewest runs a way must hold: a way is a way the demonstrator acts more than once.
+MIN_RUNS = 2
 
 
 def label_runs(z: np.ndarray) -> list[tuple[int, int, int]]:
@@ -60,7 +65,8 @@ def _cut(runs: list[np.ndarray], separation: float, min_steps: int
     # between-group sum of squares of each cut after position i (the total is fixed)
     between = cpw ** 2 / cw + rest_pw ** 2 / rest_w
     i = int(np.argmax(between))
-    if min(cw[i], rest_w[i]) < min_steps:  # a forced other cut would mix the ways
+    # a forced other cut would mix the ways
+    if min(cw[i], rest_w[i]) < min_steps or min(i + 1, len(runs) - i - 1) < MIN_RUNS:
         return None
     gap = abs(cpw[i] / cw[i] - rest_pw[i] / rest_w[i])
     dof = float(np.sum(n - 1))
@@ -77,7 +83,7 @@ def _cut(runs: list[np.ndarray], separation: float, min_steps: int
 def _ways(runs: list[np.ndarray], separation: float, min_steps: int) -> list[np.ndarray]:
     """Index arrays into ``runs``, one per way (recursive two-group splits)."""
     idx = np.arange(len(runs))
-    if len(runs) < 2:
+    if len(runs) < 2 * MIN_RUNS:
         return [idx]
     cut = _cut(runs, separation, min_steps)
     if cut is None:

@@ -33,9 +33,9 @@ TLS rank; ``--gate-keys`` the keys the gate reads (``trace:KEY`` for a key's tra
 demonstrated ones along their principal axes; ``--gate-durations 1`` makes the gate hand a primitive
 over to its demonstrated successor once it has run as long as its longest demonstrated run (1.5:
 half as long again); ``--split-modes 8`` fits one primitive per way of a label whose runs
-act more than 8 within-run standard deviations apart (a turn to the left and one to the right:
-:mod:`primordial.modes`). It prints the feature map, the fit and the primitives (rank = excited sensor
-directions, steps, residual) and writes the library JSON.
+act more than 8 within-run standard deviations apart (a turn to the left and one to the
+right: :mod:`primordial.modes`). It prints the feature map, the fit and the primitives (rank =
+excited sensor directions, steps, residual) and writes the library JSON.
 A dataset recorded with ``sfm-record --policy`` (an operator taking over from a policy: actor
 flags) is a corrections dataset: only its steps that ``--correction-steps`` keeps count
 (``operator``, the default; ``approved``; ``all``: :mod:`sfm_toolkit.corrections`), so

@@ -276,8 +276,7 @@ def test_wander_hinges_traces_and_ls_from_the_command_line(wander_data, tmp_path
     lib = PrimitiveLibrary.load(path)
     assert lib.input_keys == ("ranges", "bump", "stalled", "wheel_speed")
     assert len(lib.metadata["first_observation"]) == lib.d_s == 18  # the obs keys only
-    # one escape turns each way: a primitive per way (the Wander default split_modes)
-    assert [p.name for p in lib] == ["cruise", "back", "turn/1", "turn/2"]
+    assert [p.name for p in lib] == ["cruise", "back", "turn"]  # one turn each way: no split
     assert all(np.all(p.K_[:, -2:] == 0.0) for p in lib)  # wheel_speed's trace: gate only
     assert lib.gate_model.features.tolist() == list(range(56, 62))
     assert lib.feature_map.minima == {"ranges": ((0, 1, 15), (7, 8, 9))}
@@ -293,17 +292,24 @@ def test_wander_hinges_traces_and_ls_from_the_command_line(wander_data, tmp_path
     assert "arena 7:" in out and "steps acted by each primitive: cruise" in out
 
 
-def test_split_modes_is_a_default_and_an_option(wander_data, tmp_path, capsys):
+def test_split_modes_is_a_default_and_an_option(tmp_path, capsys):
     """Wander's default fits a turn primitive per way; --split-modes overrides the separation."""
+    # 2 minutes of the default teacher with six escapes, three turning each way
+    record(WANDER, "test/wander-ways-v0", task="wander", device="scripted", episodes=1,
+           seed=1037, data_path=tmp_path, max_episode_steps=2400, stochastic=True,
+           progress=False, stream=io.StringIO())
     path = tmp_path / "ways.json"
-    code, out, err = run(capsys, "extract", WANDER_DEMO, "-o", path, "--data-path", wander_data)
+    code, out, err = run(capsys, "extract", "test/wander-ways-v0", "-o", path, "--data-path",
+                         tmp_path)
     assert code == 0, err
     assert "more than 8 within-run sigmas apart in action: one per way" in out
     assert "[2] turn/1" in out and "[3] turn/2" in out
-    code, out, err = run(capsys, "extract", WANDER_DEMO, "-o", path, "--split-modes", "1e9",
-                         "--data-path", wander_data)
+    assert PrimitiveLibrary.load(path).metadata["primitive_labels"] == [
+        "cruise", "back", "turn", "turn"]
+    code, out, err = run(capsys, "extract", "test/wander-ways-v0", "-o", tmp_path / "whole.json",
+                         "--split-modes", "1e9", "--data-path", tmp_path)
     assert code == 0, err
     assert "overridden: split_modes" in out
-    lib = PrimitiveLibrary.load(path)
+    lib = PrimitiveLibrary.load(tmp_path / "whole.json")
     assert [p.name for p in lib] == ["cruise", "back", "turn"]
     assert lib.metadata["split_modes"] == 1e9

@@ -58,9 +58,12 @@ def test_ways_closer_than_the_separation_stay_one_label():
     new, names, _ = split_modes([z], [A], ["cruise", "turn", "back"], 8.0)
     assert names == ["cruise", "turn", "back"] and np.array_equal(new[0], z)
     # a way of fewer than min_steps steps is not split off
+    S, A, z = _escapes(sides=(1, 1, -1, -1))
+    assert split_modes([z], [A], ["c", "t", "b"], 8.0, min_steps=51)[1] == ["c", "t", "b"]
+    assert split_modes([z], [A], ["c", "t", "b"], 8.0, min_steps=50)[1] == ["c", "t/1", "t/2", "b"]
+    # nor is a way shown once: one turn to the right among three to the left is a one-off
     S, A, z = _escapes(sides=(1, 1, 1, -1))
-    assert split_modes([z], [A], ["c", "t", "b"], 8.0, min_steps=26)[1] == ["c", "t", "b"]
-    assert split_modes([z], [A], ["c", "t", "b"], 8.0, min_steps=25)[1] == ["c", "t/1", "t/2", "b"]
+    assert split_modes([z], [A], ["c", "t", "b"], 8.0)[1] == ["c", "t", "b"]
 
 
 def test_unlabelled_steps_stay_unlabelled_and_bad_separations_are_refused():
