@@ -322,8 +322,16 @@ class ObservationGate:
         return out
 
     def predict(self, F: np.ndarray) -> np.ndarray:
-        """Most probable primitive ``(T,)`` at each step, causally."""
-        return np.argmax(self.filter(F), axis=1)
+        """Most probable primitive ``(T,)`` at each step, causally (with ways: the most probable
+        label and its way, held; no duration limits)."""
+        post = self.filter(F)
+        if not self._tied:
+            return np.argmax(post, axis=1)
+        z, prev = np.empty(post.shape[0], dtype=int), np.array([-1])
+        with np.errstate(divide="ignore"):
+            for t, row in enumerate(np.log(post)):
+                z[t] = prev[0] = self._pick(row[None], prev)[0]
+        return z
 
     def to_dict(self) -> dict[str, Any]:
         return {"means": self.means.tolist(), "covs": self.covs.tolist(),

@@ -254,8 +254,10 @@ class PrimitiveLibrary:
 
     def gate(self, observations: Any) -> np.ndarray:
         """Primitive chosen at each step from observations alone ``(T,)`` (what the policy
-        acts with)."""
-        return np.argmax(self.gate_proba(observations), axis=1)
+        acts with, without the gate's duration limits: ``ObservationGate.predict``)."""
+        if self.gate_model is None:
+            return np.zeros(self.features(observations).shape[0], dtype=int)
+        return self.gate_model.predict(self.features(observations))
 
     def act(self, observations: Any) -> np.ndarray:
         """Actions ``(T, d_a)`` the gated library takes along an observation sequence."""

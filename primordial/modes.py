@@ -8,18 +8,20 @@ turn) with gains that flip its sign as the view changes. One primitive per way h
 the gate's state instead: the filter stays with the way it entered, as the demonstrated
 transitions (counted per way) say.
 
-The rule (:func:`split_modes`), for each label with at least ``2 MIN_RUNS`` runs (maximal stretches
-of it):
-the runs' mean actions ``ā_r (d_a,)`` are projected on their first principal axis ``u`` (weighted
-by the run lengths ``n_r``), and the best cut of the sorted projections into two groups (weighted
-two-means, exact in one dimension) is kept when the groups' mean actions are more than
-``separation`` within-run standard deviations apart along ``u``::
+The rule (:func:`split_modes`), for each label, over its runs (maximal stretches of it) of at
+least ``min_steps`` steps: the runs' mean actions ``ā_r (d_a,)`` are projected on their first
+principal axis ``u`` (weighted by the run lengths ``n_r``), and the best cut of the sorted
+projections into two groups (weighted two-means, exact in one dimension) is kept when the
+groups' mean actions are more than ``separation`` within-run standard deviations apart along
+``u``::
 
     |m_1 - m_2| > separation · s_w,    s_w² = Σ_r Σ_(t ∈ r) (u · (a_t - ā_r))² / Σ_r (n_r - 1)
 
-and each group holds at least ``MIN_RUNS`` runs and ``min_steps`` steps (one run is a one-off,
-not a way the demonstrator acts: a 5-step cruise at an episode's start, split off, became a
-primitive of its own); each group is then split again by the same rule.
+and each group is then split again by the same rule. A shorter run is no evidence of a way (a
+step of cruise between the end of a turn and the next escape: five such 1-step runs, split off
+as a way, made a primitive whose demonstrated longest run was 1 step, and the skill cycled
+through it); it joins the way whose mean action is nearest its own. A way shown once is a way
+(a demonstrator who turned right once among left turns).
 Actions that vary within a run as much as between runs (a cruise steering as it goes) stay one
 primitive; noise-free actions have ``s_w = 0``, so any two distinct run means split.
 """
@@ -30,12 +32,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["MIN_RUNS", "MIN_STEPS", "label_runs", "split_modes"]
+__all__ = ["MIN_STEPS", "label_runs", "split_modes"]
 
-#: The fewest steps a way must hold to become a primitive of its own.
+#: The fewest steps of a run that counts as evidence of a way.
 MIN_STEPS = 3
-#: The fewest runs a way must hold: a way is a way the demonstrator acts more than once.
-MIN_RUNS = 2
 
 
 def label_runs(z: np.ndarray) -> list[tuple[int, int, int]]:
@@ -48,8 +48,7 @@ def label_runs(z: np.ndarray) -> list[tuple[int, int, int]]:
     return [(int(z[a]), int(a), int(b)) for a, b in zip(starts, stops, strict=True) if z[a] >= 0]
 
 
-def _cut(runs: list[np.ndarray], separation: float, min_steps: int
-         ) -> tuple[np.ndarray, float] | None:
+def _cut(runs: list[np.ndarray], separation: float) -> tuple[np.ndarray, float] | None:
     """The two-group split of ``runs`` (their actions ``A_r (n_r, d_a)``): ``(group (R,) bool,
     the separation in s_w)``, or ``None`` when the rule keeps them together."""
     n = np.array([len(A) for A in runs], dtype=np.float64)
@@ -65,9 +64,6 @@ def _cut(runs: list[np.ndarray], separation: float, min_steps: int
     # between-group sum of squares of each cut after position i (the total is fixed)
     between = cpw ** 2 / cw + rest_pw ** 2 / rest_w
     i = int(np.argmax(between))
-    # a forced other cut would mix the ways
-    if min(cw[i], rest_w[i]) < min_steps or min(i + 1, len(runs) - i - 1) < MIN_RUNS:
-        return None
     gap = abs(cpw[i] / cw[i] - rest_pw[i] / rest_w[i])
     dof = float(np.sum(n - 1))
     within = sum(float(np.sum(((A - A.mean(0)) @ u) ** 2)) for A in runs)
@@ -80,19 +76,36 @@ def _cut(runs: list[np.ndarray], separation: float, min_steps: int
     return group, float(score)
 
 
-def _ways(runs: list[np.ndarray], separation: float, min_steps: int) -> list[np.ndarray]:
+def _ways(runs: list[np.ndarray], separation: float) -> list[np.ndarray]:
     """Index arrays into ``runs``, one per way (recursive two-group splits)."""
     idx = np.arange(len(runs))
-    if len(runs) < 2 * MIN_RUNS:
+    if len(runs) < 2:
         return [idx]
-    cut = _cut(runs, separation, min_steps)
+    cut = _cut(runs, separation)
     if cut is None:
         return [idx]
     group, _ = cut
     out = []
     for part in (idx[~group], idx[group]):
-        out += [part[j] for j in _ways([runs[k] for k in part], separation, min_steps)]
+        out += [part[j] for j in _ways([runs[k] for k in part], separation)]
     return out
+
+
+def _with_short_runs(acts: list[np.ndarray], separation: float, min_steps: int
+                     ) -> list[np.ndarray]:
+    """The ways of the runs ``acts`` of ``min_steps`` or more, each run shorter joining the way
+    whose mean action is nearest (index arrays into ``acts``)."""
+    long_ = np.array([j for j, a in enumerate(acts) if len(a) >= min_steps], dtype=int)
+    if long_.size < 2:
+        return [np.arange(len(acts))]
+    ways = [long_[w] for w in _ways([acts[j] for j in long_], separation)]
+    if len(ways) == 1:
+        return [np.arange(len(acts))]
+    centres = np.stack([np.concatenate([acts[j] for j in w]).mean(0) for w in ways])
+    short = [j for j in range(len(acts)) if len(acts[j]) < min_steps]
+    near = [int(np.argmin(np.linalg.norm(centres - acts[j].mean(0), axis=1))) for j in short]
+    return [np.sort(np.r_[w, [j for j, k in zip(short, near, strict=True) if k == m]]).astype(int)
+            for m, w in enumerate(ways)]
 
 
 def split_modes(labels: Sequence[np.ndarray], actions: Sequence[np.ndarray],
@@ -120,7 +133,7 @@ def split_modes(labels: Sequence[np.ndarray], actions: Sequence[np.ndarray],
     parents: list[int] = []
     for c, name in enumerate(names):
         acts = [np.asarray(actions[i][a:b], dtype=np.float64) for i, a, b in runs[c]]
-        ways = _ways(acts, sep, int(min_steps)) if acts else [np.arange(0)]
+        ways = _with_short_runs(acts, sep, int(min_steps))
         if len(ways) > 1:  # order the ways along the label's own first axis
             centre = np.concatenate(acts).mean(0)
             u = np.linalg.svd(np.stack([a.mean(0) for a in acts]) - centre)[2][0]

@@ -276,7 +276,8 @@ def test_wander_hinges_traces_and_ls_from_the_command_line(wander_data, tmp_path
     lib = PrimitiveLibrary.load(path)
     assert lib.input_keys == ("ranges", "bump", "stalled", "wheel_speed")
     assert len(lib.metadata["first_observation"]) == lib.d_s == 18  # the obs keys only
-    assert [p.name for p in lib] == ["cruise", "back", "turn"]  # one turn each way: no split
+    # one escape turns each way: a primitive per way (the Wander default split_modes)
+    assert [p.name for p in lib] == ["cruise", "back", "turn/1", "turn/2"]
     assert all(np.all(p.K_[:, -2:] == 0.0) for p in lib)  # wheel_speed's trace: gate only
     assert lib.gate_model.features.tolist() == list(range(56, 62))
     assert lib.feature_map.minima == {"ranges": ((0, 1, 15), (7, 8, 9))}

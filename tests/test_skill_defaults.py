@@ -97,7 +97,7 @@ def test_wander_no_options_gives_a_skill_that_moves(data, tmp_path, capsys):
     assert first.startswith("defaults for sfm_envs/Wander-v0 (from sfm_toolkit.wander_skills)")
     assert " ".join(WANDER_EXTRACT_ARGS) in first and "overridden" not in first
     lib = PrimitiveLibrary.load(path)
-    assert lib.metadata["primitive_labels"] == ["cruise", "back", "turn"]
+    assert lib.metadata["primitive_labels"] == ["cruise", "back", "turn", "turn"]  # both ways
     assert lib.metadata["fit"] == "ls" and all(p.envelope is not None for p in lib)
     m, extra = run_arena(lambda env: lib.policy(env), 7, 400, keep_trajectory=True)
     xy = extra["xy"]

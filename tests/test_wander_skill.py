@@ -63,8 +63,9 @@ def test_extracted_skill_moves_on_observations_alone(demo: tuple[str, object], t
     lib = PrimitiveLibrary.load(lib0.save(tmp_path / "skills.json"))
     assert set(lib.obs_keys) == set(WANDER_OBS_KEYS)  # in the recording's key order
     assert lib.lags == tuple(WANDER_LAGS)
-    # its two escapes turn one each way: a way shown once is no way (split_modes: one turn)
-    assert lib.metadata["primitive_labels"] == ["cruise", "back", "turn"]
+    # the demonstration's two escapes turn one each way: a primitive per way (split_modes)
+    assert [p.name for p in lib] == ["cruise", "back", "turn/1", "turn/2"]
+    assert lib.metadata["primitive_labels"] == ["cruise", "back", "turn", "turn"]
     assert all(p.envelope is not None for p in lib)
 
     # an arena the demonstration never saw; the policy gets the env's observations only

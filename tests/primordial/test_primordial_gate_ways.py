@@ -84,3 +84,17 @@ def test_bad_groups_are_refused():
     for bad in ([0, 1, 2], [0, 1, 3, 3], [0.0, 1.0, 2.0, 2.0]):
         with pytest.raises(ValueError, match="groups"):
             ObservationGate.fit(F, z, 4, np.ones(2), groups=bad)
+
+
+def test_offline_prediction_picks_labels_then_holds_the_way():
+    ways, whole, F = _gates()
+    z = ways.predict(F[0])
+    label = np.minimum(z, 2)
+    np.testing.assert_array_equal(label, whole.predict(F[0]))
+    turning = np.flatnonzero(label == 2)
+    starts = turning[np.r_[True, np.diff(turning) > 1]]
+    for a in starts:  # one way for each whole turn run
+        b = a
+        while b + 1 < len(z) and label[b + 1] == 2:
+            b += 1
+        assert len(set(z[a:b + 1].tolist())) == 1

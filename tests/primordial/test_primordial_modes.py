@@ -57,13 +57,30 @@ def test_ways_closer_than_the_separation_stay_one_label():
     A[turn[:50]] += 0.1  # two turn speeds 0.1 apart: 2 within-run sigmas, one way
     new, names, _ = split_modes([z], [A], ["cruise", "turn", "back"], 8.0)
     assert names == ["cruise", "turn", "back"] and np.array_equal(new[0], z)
-    # a way of fewer than min_steps steps is not split off
+    # a run shorter than min_steps is no evidence of a way
     S, A, z = _escapes(sides=(1, 1, -1, -1))
-    assert split_modes([z], [A], ["c", "t", "b"], 8.0, min_steps=51)[1] == ["c", "t", "b"]
-    assert split_modes([z], [A], ["c", "t", "b"], 8.0, min_steps=50)[1] == ["c", "t/1", "t/2", "b"]
-    # nor is a way shown once: one turn to the right among three to the left is a one-off
+    assert split_modes([z], [A], ["c", "t", "b"], 8.0, min_steps=26)[1] == ["c", "t", "b"]
+    assert split_modes([z], [A], ["c", "t", "b"], 8.0, min_steps=25)[1] == ["c", "t/1", "t/2", "b"]
+    # a way shown once is a way: one turn to the right among three to the left
     S, A, z = _escapes(sides=(1, 1, 1, -1))
-    assert split_modes([z], [A], ["c", "t", "b"], 8.0)[1] == ["c", "t", "b"]
+    assert split_modes([z], [A], ["c", "t", "b"], 8.0)[1] == ["c", "t/1", "t/2", "b"]
+
+
+def test_blips_at_switches_join_the_nearest_way():
+    """1-step cruise runs acting like the turn around them do not make a cruise way."""
+    S, A, z = _escapes()
+    z, A = z.copy(), A.copy()
+    cruise = z == CRUISE
+    A[cruise] = 0.4 + 0.02 * np.random.default_rng(1).standard_normal((cruise.sum(), 2))
+    turns = np.flatnonzero(np.diff((z == TURN).astype(int)) == -1)  # last step of each turn
+    for t in turns[:3]:
+        z[t - 3] = CRUISE  # a 1-step cruise inside the turn, acting as the turn does
+    names = ["cruise", "turn", "back"]
+    # counted as runs, the blips would be a cruise way of their own
+    assert split_modes([z], [A], names, 8.0, min_steps=1)[1][:2] == ["cruise/1", "cruise/2"]
+    new, ways, _ = split_modes([z], [A], names, 8.0)
+    assert ways == ["cruise", "turn/1", "turn/2", "back"]
+    assert np.array_equal(new[0] == 0, z == CRUISE)
 
 
 def test_unlabelled_steps_stay_unlabelled_and_bad_separations_are_refused():
