@@ -46,8 +46,12 @@ def test_turns_to_either_side_split_and_a_steering_cruise_stays_whole():
     assert all(len(t) == 50 for t in turn_rates)
     # each way holds one side only, and the ways are ordered along a fixed-sign axis
     assert {np.sign(t).mean().round() for t in turn_rates} == {-1.0, 1.0}
-    again = split_modes([z], [A], ["cruise", "turn", "back"], 8.0)[0]
-    assert np.array_equal(again[0], new[0])
+    # the order does not follow the SVD's arbitrary sign: turning right first, turn/1 is the
+    # same side
+    _, A2, z2 = _escapes(seed=1, sides=(-1, 1, -1, 1))
+    new2 = split_modes([z2], [A2], ["cruise", "turn", "back"], 8.0)[0]
+    w2 = (A2[:, 1] - A2[:, 0]) / 2
+    assert np.sign(w2[new2[0] == 1].mean()) == np.sign(turn_rates[0].mean())
     assert np.array_equal(new[0] == 0, z == CRUISE) and np.array_equal(new[0] == 3, z == BACK)
 
 
