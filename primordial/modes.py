@@ -32,6 +32,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from primordial.recognition import runs as _runs
+
 __all__ = ["MIN_STEPS", "label_runs", "split_modes"]
 
 #: The fewest steps of a run that counts as evidence of a way.
@@ -40,17 +42,12 @@ MIN_STEPS = 3
 
 def label_runs(z: np.ndarray) -> list[tuple[int, int, int]]:
     """``[(label, start, stop)]`` of the maximal stretches of one label ``>= 0`` in ``z (T,)``."""
-    z = np.asarray(z, dtype=int)
-    if z.size == 0:
-        return []
-    edges = np.flatnonzero(np.diff(z)) + 1
-    starts, stops = np.r_[0, edges], np.r_[edges, z.size]
-    return [(int(z[a]), int(a), int(b)) for a, b in zip(starts, stops, strict=True) if z[a] >= 0]
+    return [(k, a, b) for a, b, k in _runs(np.asarray(z, dtype=int)) if k >= 0]
 
 
-def _cut(runs: list[np.ndarray], separation: float) -> tuple[np.ndarray, float] | None:
-    """The two-group split of ``runs`` (their actions ``A_r (n_r, d_a)``): ``(group (R,) bool,
-    the separation in s_w)``, or ``None`` when the rule keeps them together."""
+def _cut(runs: list[np.ndarray], separation: float) -> np.ndarray | None:
+    """The two-group split of ``runs`` (their actions ``A_r (n_r, d_a)``): ``group (R,) bool``,
+    or ``None`` when the rule keeps them together."""
     n = np.array([len(A) for A in runs], dtype=np.float64)
     means = np.stack([A.mean(0) for A in runs])
     centre = n @ means / n.sum()
@@ -73,7 +70,7 @@ def _cut(runs: list[np.ndarray], separation: float) -> tuple[np.ndarray, float] 
         return None
     group = np.zeros(len(runs), dtype=bool)
     group[order[i + 1:]] = True
-    return group, float(score)
+    return group
 
 
 def _ways(runs: list[np.ndarray], separation: float) -> list[np.ndarray]:
@@ -81,10 +78,9 @@ def _ways(runs: list[np.ndarray], separation: float) -> list[np.ndarray]:
     idx = np.arange(len(runs))
     if len(runs) < 2:
         return [idx]
-    cut = _cut(runs, separation)
-    if cut is None:
+    group = _cut(runs, separation)
+    if group is None:
         return [idx]
-    group, _ = cut
     out = []
     for part in (idx[~group], idx[group]):
         out += [part[j] for j in _ways([runs[k] for k in part], separation)]
