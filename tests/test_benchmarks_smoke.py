@@ -35,6 +35,7 @@ BENCHMARKS = [
     ("wander_styles", ["--workers", "2"], None),  # the run_tasks path, as the full run
     ("wander_demonstrators", [], None),
     ("wander_corrections", ["--workers", "2"], None),
+    ("wander_collisions", ["--workers", "2"], None),
     ("scale_out", [], None),  # --smoke: local processes only (the Ray engine: test_parallel_ray)
     ("gui_frame_rate", [], "Xvfb"),
 ]
