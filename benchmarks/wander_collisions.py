@@ -204,6 +204,8 @@ def main() -> None:
     if missing:
         p.error(f"no library file {missing}: give files sfm-skills extract or "
                 "benchmarks/wander_corrections.py wrote")
+    if len(set(a.libraries)) != len(a.libraries):
+        p.error(f"a library file repeats in {a.libraries}: give each once")
     specs = ([] if a.no_teacher else [TEACHER]) + [str(f) for f in a.libraries]
     if not specs:
         p.error("nothing to score: give --libraries, or drop --no-teacher")
