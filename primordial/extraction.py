@@ -49,6 +49,7 @@ from primordial.least_squares import RIDGE, ridge_units
 from primordial.library import PrimitiveLibrary
 from primordial.modes import split_modes
 from primordial.primitive import check_fit, fit_primitive, resolve_rank
+from primordial.reaction import check_reaction_delay, estimate_reaction_delay, shift_pairs
 from primordial.recognition import (
     NOVELTY_QUANTILE,
     calibrate_novelty_penalty,
@@ -123,11 +124,19 @@ class SkillExtractor:
         per way, named ``NAME/1``, ``NAME/2``, ... (:mod:`primordial.modes`), e.g. the turns of
         an escape to the left and to the right, a choice made at the turn's start that no
         memoryless map holds but the gate's state does. ``labels_`` then numbers the ways.
+    reaction_delay: ``None`` (default), a delay ``d >= 0`` in steps or ``"auto"``: with labels,
+        each ``φ_t`` is paired with the action ``a_(t+d)`` and label ``z_(t+d)`` the
+        demonstrator took in response to it (:mod:`primordial.reaction`), so the skill acts on
+        what it sees without its demonstrator's reaction time; ``"auto"`` estimates ``d`` per
+        group of sequences (``fit(delay_groups=)``: one operator each, e.g. a dataset) by
+        held-out least squares. ``reaction_delays_`` gives the delay of each sequence.
 
     Fitted attributes
     -----------------
     library_: :class:`PrimitiveLibrary`.
-    labels_: list of ``(T_i,)`` int arrays, the primitive of each training step.
+    labels_: list of ``(T_i,)`` int arrays, the primitive of each training step (with a
+        reaction delay ``d_i``, of the action paired with step ``t``; ``-1`` on the last ``d_i``).
+    reaction_delays_: ``(n_sequences,)`` int, each sequence's reaction delay (zeros without).
     diagnostics_: dict: ``channel_scale``, ``constant_channels``, ``segmentation`` (window,
         greedy clusters, DP iterations, merges, ``bic_path`` = BIC per number of primitives along
         the greedy merge path: the evidence for ``n_primitives``), ``primitives`` (per primitive:
@@ -154,6 +163,7 @@ class SkillExtractor:
         action_envelope: float | None = None,
         gate_durations: float | None = None,
         split_modes: float | None = None,
+        reaction_delay: int | str | None = None,
     ) -> None:
         self.obs_keys = obs_keys
         self.lags = lags
@@ -172,9 +182,11 @@ class SkillExtractor:
         self.action_envelope = action_envelope
         self.gate_durations = gate_durations
         self.split_modes = split_modes
+        self.reaction_delay = reaction_delay
 
     def fit(self, observations: Any, actions: Any = None,
-            labels: Sequence[Any] | None = None) -> SkillExtractor:
+            labels: Sequence[Any] | None = None,
+            delay_groups: Sequence[Any] | None = None) -> SkillExtractor:
         """Fit on lists of ``(T_i, d_s)`` / ``(T_i, d_a)`` arrays (or dicts of arrays), or on
         recorded episodes (objects with ``.actions`` and ``.sensors``/``.observations``).
 
@@ -183,6 +195,9 @@ class SkillExtractor:
         ``infos["label"]``): one primitive per label value, ints in ascending order, strings in
         first-seen order, ``p.name`` = ``str(value)``; steps labelled ``-1`` or ``""`` are left
         out of the fits, thresholds and gate (``labels_`` is ``-1`` there).
+
+        ``delay_groups``: one hashable per sequence; ``reaction_delay="auto"`` estimates one
+        delay per group (default: one for all sequences).
         """
         t0 = time.perf_counter()
         lags = normalize_lags(self.lags)
@@ -201,6 +216,10 @@ class SkillExtractor:
         ways = None  # the label each primitive is a way of (split_modes)
         if given is None and self.split_modes is not None:
             raise PrimordialError("split_modes splits labels: give labels, or split_modes=None.")
+        delay_react = check_reaction_delay(self.reaction_delay)
+        if given is None and delay_react is not None:
+            raise PrimordialError("reaction_delay pairs observations with later labelled "
+                                  "actions: give labels, or reaction_delay=None.")
         s_scale, s_const = robust_scale(np.concatenate(S_list)[:, :d_s])
         a_scale, a_const = robust_scale(np.concatenate(A_list))
         if fmap is None:
@@ -243,6 +262,15 @@ class SkillExtractor:
                 z_list, names, parents = split_modes(z_list, A_list, names, self.split_modes)
                 seg_diag["ways"] = {"names": names, "of_label": parents}
                 ways = parents
+            inliers = [z >= 0 for z in z_list]
+        shifts, delay_diag = np.zeros(len(F_list), dtype=int), None
+        if delay_react is not None:
+            shifts, delay_diag = _reaction_shifts(
+                delay_react, delay_groups, F_list, A_list, z_list, cols,
+                ridge_units(np.concatenate(F_list)), ridge)
+            shifted = [shift_pairs(F, A, z, int(d)) for F, A, z, d in
+                       zip(F_list, A_list, z_list, shifts, strict=True)]
+            F_list, A_list, z_list = (list(x) for x in zip(*shifted, strict=True))
             inliers = [z >= 0 for z in z_list]
         k = len(names)
         Fc, Ac = np.concatenate(F_list), np.concatenate(A_list)
@@ -292,9 +320,14 @@ class SkillExtractor:
                       "gate_keys": None if self.gate_keys is None else list(self.gate_keys),
                       "fit": fit_kind, "ridge": ridge, "action_envelope": envelope_q,
                       "gate_durations": self.gate_durations,
-                      "split_modes": self.split_modes},
+                      "split_modes": self.split_modes,
+                      **({} if delay_diag is None else
+                         {"reaction_delay": self.reaction_delay,
+                          "reaction_delays": delay_diag["delays"]})},
         )
-        self.labels_ = z_list
+        self.labels_ = [np.r_[z, np.full(int(d), -1)] for z, d in
+                        zip(z_list, shifts, strict=True)]
+        self.reaction_delays_ = shifts
         self.diagnostics_ = {
             "n_primitives": k,
             "channel_scale": {"observations": s_scale, "actions": a_scale,
@@ -304,6 +337,7 @@ class SkillExtractor:
             "constant_channels": {"observations": np.flatnonzero(s_const).tolist(),
                                   "actions": np.flatnonzero(a_const).tolist()},
             "segmentation": seg_diag,
+            "reaction_delay": delay_diag,
             "novelty_penalty": {"value": nov_pen, "evidence": nov_evidence},
             "novelty_scores": "held-out folds" if held is not None else "in-sample",
             "primitives": [{"rank": p.rank_, "singular_values": p.singular_values_,
@@ -324,6 +358,38 @@ class SkillExtractor:
         self._check()
         seg = self.library_.recognize(observations, actions)
         return [s.labels for s in seg] if isinstance(seg, list) else seg.labels
+
+
+def _reaction_shifts(delay: int | str, groups: Sequence[Any] | None,
+                     F_list: Sequence[np.ndarray], A_list: Sequence[np.ndarray],
+                     z_list: Sequence[np.ndarray], cols: list[int] | None,
+                     ridge_scale: np.ndarray, ridge: float
+                     ) -> tuple[np.ndarray, dict[str, Any]]:
+    """Each sequence's reaction delay ``(n,)`` (``delay``, or estimated per group) and the
+    evidence ``{"delays": {group: d}, "held_out_rms": {group: {d: rms}}}``."""
+    n = len(F_list)
+    g = [0] * n if groups is None else list(groups)
+    if len(g) != n:
+        raise PrimordialError(f"delay_groups has {len(g)} entries for {n} sequences: give one "
+                              "per sequence (e.g. its dataset id).")
+    order = list(dict.fromkeys(g))
+    delays: dict[str, int] = {}
+    tables: dict[str, dict[int, float]] = {}
+    for grp in order:
+        idx = [i for i in range(n) if g[i] == grp]
+        if delay == "auto":
+            d, tables[str(grp)] = estimate_reaction_delay(
+                [F_list[i] for i in idx], [A_list[i] for i in idx], [z_list[i] for i in idx],
+                ridge_scale, ridge, cols)
+        else:
+            d = int(delay)
+        short = [i for i in idx if len(z_list[i]) <= d]
+        if short:
+            raise PrimordialError(f"sequence(s) {short} have {len(z_list[short[0]])} steps, not "
+                                  f"more than the reaction delay {d}: drop them or lower it.")
+        delays[str(grp)] = d
+    shifts = np.array([delays[str(grp)] for grp in g], dtype=int)
+    return shifts, {"delays": delays, "held_out_rms": tables}
 
 
 def _own_scores(prims: Sequence[Any], F: np.ndarray, A: np.ndarray, z: np.ndarray

@@ -8,7 +8,7 @@
                [--fit tls|ls] [--ridge LAMBDA] [--rank R|full] [--gate-keys K1,trace:K2,...]
                [--hinges KEY:K1,K2,...[;KEY:...]] [--traces KEY:T1,T2,...[;KEY:...]]
                [--minima KEY:I1,I2,...[;KEY:...]] [--action-envelope Q] [--gate-durations F]
-               [--split-modes S]
+               [--split-modes S] [--reaction-delay D|auto]
                [--correction-steps operator|approved|all]
     sfm-skills recognize DATASET_ID skills.json [--data-path DIR]
     sfm-skills replay ENV_ID skills.json [--episodes N] [--seed S] [--render human|rgb_array]
@@ -34,7 +34,10 @@ demonstrated ones along their principal axes; ``--gate-durations 1`` makes the g
 over to its demonstrated successor once it has run as long as its longest demonstrated run (1.5:
 half as long again); ``--split-modes 8`` fits one primitive per way of a label whose runs
 act more than 8 within-run standard deviations apart (a turn to the left and one to the
-right: :mod:`primordial.modes`). It prints the feature map, the fit and the primitives (rank =
+right: :mod:`primordial.modes`); ``--reaction-delay auto`` pairs each observation with the
+action its operator took ``d`` steps later (``d`` estimated per dataset: each dataset's operator
+its own reaction time; :mod:`primordial.reaction`), so the skill acts without the operator's
+reaction time. It prints the feature map, the fit and the primitives (rank =
 excited sensor directions, steps, residual) and writes the library JSON.
 A dataset recorded with ``sfm-record --policy`` (an operator taking over from a policy: actor
 flags) is a corrections dataset: only its steps that ``--correction-steps`` keeps count
@@ -184,6 +187,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="one primitive per way of a label whose runs act more than S "
                          "within-run standard deviations apart, e.g. 8 (a turn either way; "
                          "default: one per label)")
+    ex.add_argument("--reaction-delay", type=_reaction_delay, default=None, metavar="D|auto",
+                    help="pair each observation with the labelled action taken D steps later "
+                         "(auto: estimated per dataset), so the skill acts without its "
+                         "operator's reaction time (default: as recorded)")
     ex.add_argument("--correction-steps", choices=("operator", "approved", "all"),
                     default="operator",
                     help="of a corrections dataset (sfm-record --policy: actor flags), the "
@@ -205,6 +212,20 @@ def build_parser() -> argparse.ArgumentParser:
                      help='JSON env settings over the recorded ones, e.g. \'{"surface": "wall"}\'')
     add_engine_arguments(rep)
     return parser
+
+
+def _reaction_delay(text: str) -> int | str:
+    """``--reaction-delay``: ``auto`` or a number of steps ``>= 0``."""
+    if text == "auto":
+        return text
+    try:
+        d = int(text)
+    except ValueError:
+        d = -1
+    if d < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a delay in steps (an int >= 0) or "
+                                         "auto")
+    return d
 
 
 def _extract_options(args: argparse.Namespace, fit: str) -> dict[str, Any]:
@@ -231,6 +252,8 @@ def _extract_options(args: argparse.Namespace, fit: str) -> dict[str, Any]:
         options["gate_durations"] = args.gate_durations
     if args.split_modes is not None:
         options["split_modes"] = args.split_modes
+    if args.reaction_delay is not None:
+        options["reaction_delay"] = args.reaction_delay
     for name in ("hinges", "traces"):
         merged: dict[str, list[float]] = {}
         for part in getattr(args, name) or []:

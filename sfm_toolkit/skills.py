@@ -281,7 +281,8 @@ def library_from_labels(seqs: Sequence[Any], lags: Sequence[int] = (0,),
         raise SkillsError("the episodes carry no labels; use the unsupervised extractor.")
     keys = list(seqs[0].sensor_keys) if obs_keys is None else list(obs_keys)
     ext = SkillExtractor(obs_keys=keys, lags=list(lags), **extractor_kwargs).fit(
-        seqs, labels=[np.asarray(sq.labels, dtype=str) for sq in seqs])
+        seqs, labels=[np.asarray(sq.labels, dtype=str) for sq in seqs],
+        delay_groups=[sq.dataset_id for sq in seqs])  # one operator per dataset
     lib = ext.library_
     seg = ext.diagnostics_["segmentation"]
     ways = seg.get("ways")  # split_modes: each way's primitive carries its label's steps
@@ -349,7 +350,11 @@ class ExtractionResult:
                     or lib.gate_model is None else
                     f"; no primitive runs longer than {lib.metadata['gate_durations']:g} x its "
                     "longest demonstrated run ("
-                    + ", ".join(map(str, lib.gate_model.max_duration.tolist())) + " steps)"),
+                    + ", ".join(map(str, lib.gate_model.max_duration.tolist())) + " steps)")
+                 + ("" if lib.metadata.get("reaction_delays") is None else
+                    "; each observation paired with the action taken "
+                    + ", ".join(f"{d} steps later ({ds})"
+                                for ds, d in lib.metadata["reaction_delays"].items())),
                  f"{len(lib)} primitive(s) "
                  + (("(one per recorded label" + (
                      "" if lib.metadata.get("split_modes") is None else
