@@ -58,7 +58,7 @@ def _extractor(n_rays: int = 16) -> dict[str, Any]:
             "minima": {"ranges": [front_rays(n_rays)]},
             "traces": {"bump": [10, 40], "stalled": [10, 40]},
             "gate_keys": ["trace:bump", "trace:stalled"], "action_envelope": 0.03,
-            "gate_durations": 1.0, "split_modes": 8.0}
+            "gate_durations": 1.0, "split_modes": 8.0, "reaction_delay": "auto"}
 
 
 #: The extraction recipe for Wander-v0, chosen on validation arenas 100-111 (docs/wander_skill.md:
