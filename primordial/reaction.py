@@ -3,9 +3,7 @@
 A person (or a scripted operator with a reaction delay) acts at step ``t`` on what it saw ``d``
 steps before: ``a_t = π(φ_(t-d))``. Fitted as recorded, ``a_t ≈ K φ_t + b`` regresses the
 action on an observation the operator had not yet reacted to; near an obstacle that is coming
-closer the fitted primitive acts as if it were still farther away (on the Wander
-demonstrations, the cruise fitted without the shift drove 20-45 % faster than its operator
-within 0.15 m of an obstacle ahead). Pairing each ``φ_t`` with ``a_(t+d)`` (and its label
+closer the fitted primitive acts as if it were still farther away. Pairing each ``φ_t`` with ``a_(t+d)`` (and its label
 ``z_(t+d)``) fits ``π`` itself, so the skill acts at once on what it sees: the demonstrator's
 policy without its reaction time.
 
@@ -13,8 +11,9 @@ policy without its reaction time.
 ridge least-squares fit (:mod:`primordial.least_squares`, the extraction's units) predicts
 held-out actions best: each sequence is cut into ``folds`` contiguous blocks, and each block is
 predicted from the fit on the others. On ten Wander operator styles (reaction delays 2-8
-steps, 5-min demonstrations) the held-out error had one clear minimum at the operator's delay
-on 9 of 10; :func:`shift_pairs` applies it.
+steps, 5-min demonstrations, a primitive per way of a label) it found each operator's delay;
+with one turn primitive fitted over turns both ways, one of the ten was missed (the turn's
+held-out error, ten times the cruise's, decided). :func:`shift_pairs` applies it.
 """
 
 from __future__ import annotations

@@ -314,3 +314,31 @@ def test_split_modes_is_a_default_and_an_option(tmp_path, capsys):
     lib = PrimitiveLibrary.load(tmp_path / "whole.json")
     assert [p.name for p in lib] == ["cruise", "back", "turn"]
     assert lib.metadata["split_modes"] == 1e9
+
+
+def test_reaction_delay_is_a_default_and_an_option(tmp_path, capsys):
+    """Wander's default pairs each observation with the action its teacher took its reaction
+    time later (the default teacher: 4 steps, found from the data); --reaction-delay D sets it,
+    and a bad value says what to give."""
+    record(WANDER, "test/wander-delay-v0", task="wander", device="scripted", episodes=1,
+           seed=1037, data_path=tmp_path, max_episode_steps=2400, stochastic=True,
+           progress=False, stream=io.StringIO())
+    path = tmp_path / "auto.json"
+    code, out, err = run(capsys, "extract", "test/wander-delay-v0", "-o", path, "--data-path",
+                         tmp_path)
+    assert code == 0, err
+    assert "--reaction-delay auto" in out
+    assert "each observation paired with the action taken 4 steps later" in out
+    assert PrimitiveLibrary.load(path).metadata["reaction_delays"] == {
+        "test/wander-delay-v0": 4}
+    code, out, err = run(capsys, "extract", "test/wander-delay-v0", "-o", tmp_path / "d0.json",
+                         "--reaction-delay", "0", "--data-path", tmp_path)
+    assert code == 0, err
+    assert "overridden: reaction_delay" in out
+    assert PrimitiveLibrary.load(tmp_path / "d0.json").metadata["reaction_delays"] == {
+        "test/wander-delay-v0": 0}
+    with pytest.raises(SystemExit) as stop:
+        run(capsys, "extract", "test/wander-delay-v0", "-o", tmp_path / "x.json",
+            "--reaction-delay", "soon", "--data-path", tmp_path)
+    assert stop.value.code == 2
+    assert "give a delay in steps (an int >= 0) or auto" in capsys.readouterr().err
