@@ -49,6 +49,7 @@ from primordial.least_squares import RIDGE, ridge_units
 from primordial.library import PrimitiveLibrary
 from primordial.modes import split_modes
 from primordial.primitive import check_fit, fit_primitive, resolve_rank
+from primordial.reaction import MIN_STEPS as REACTION_MIN_STEPS
 from primordial.reaction import check_reaction_delay, estimate_reaction_delay, shift_pairs
 from primordial.recognition import (
     NOVELTY_QUANTILE,
@@ -365,8 +366,10 @@ def _reaction_shifts(delay: int | str, groups: Sequence[Any] | None,
                      z_list: Sequence[np.ndarray], cols: list[int] | None,
                      ridge_scale: np.ndarray, ridge: float
                      ) -> tuple[np.ndarray, dict[str, Any]]:
-    """Each sequence's reaction delay ``(n,)`` (``delay``, or estimated per group) and the
-    evidence ``{"delays": {group: d}, "held_out_rms": {group: {d: rms}}}``."""
+    """Each sequence's reaction delay ``(n,)`` (``delay``, or estimated per group; a group
+    with fewer than ``REACTION_MIN_STEPS`` labelled steps takes the estimate over every
+    sequence) and the evidence ``{"delays": {group: d}, "held_out_rms": {group or "all": {d:
+    rms}}, "pooled": [groups given the estimate over every sequence]}``."""
     n = len(F_list)
     g = [0] * n if groups is None else list(groups)
     if len(g) != n:
@@ -375,21 +378,28 @@ def _reaction_shifts(delay: int | str, groups: Sequence[Any] | None,
     order = list(dict.fromkeys(g))
     delays: dict[str, int] = {}
     tables: dict[str, dict[int, float]] = {}
+    pooled: list[str] = []
     for grp in order:
         idx = [i for i in range(n) if g[i] == grp]
-        if delay == "auto":
+        if delay != "auto":
+            d = int(delay)
+        elif sum(int(np.sum(z_list[i] >= 0)) for i in idx) >= REACTION_MIN_STEPS:
             d, tables[str(grp)] = estimate_reaction_delay(
                 [F_list[i] for i in idx], [A_list[i] for i in idx], [z_list[i] for i in idx],
                 ridge_scale, ridge, cols)
-        else:
-            d = int(delay)
+        else:  # a short session (a few takeovers): the delay of all the sequences together
+            if "all" not in tables:
+                _, tables["all"] = estimate_reaction_delay(F_list, A_list, z_list,
+                                                           ridge_scale, ridge, cols)
+            d = min(tables["all"], key=tables["all"].__getitem__)
+            pooled.append(str(grp))
         short = [i for i in idx if len(z_list[i]) <= d]
         if short:
             raise PrimordialError(f"sequence(s) {short} have {len(z_list[short[0]])} steps, not "
                                   f"more than the reaction delay {d}: drop them or lower it.")
         delays[str(grp)] = d
     shifts = np.array([delays[str(grp)] for grp in g], dtype=int)
-    return shifts, {"delays": delays, "held_out_rms": tables}
+    return shifts, {"delays": delays, "held_out_rms": tables, "pooled": pooled}
 
 
 def _own_scores(prims: Sequence[Any], F: np.ndarray, A: np.ndarray, z: np.ndarray

@@ -3,9 +3,9 @@
 A person (or a scripted operator with a reaction delay) acts at step ``t`` on what it saw ``d``
 steps before: ``a_t = π(φ_(t-d))``. Fitted as recorded, ``a_t ≈ K φ_t + b`` regresses the
 action on an observation the operator had not yet reacted to; near an obstacle that is coming
-closer the fitted primitive acts as if it were still farther away. Pairing each ``φ_t`` with ``a_(t+d)`` (and its label
-``z_(t+d)``) fits ``π`` itself, so the skill acts at once on what it sees: the demonstrator's
-policy without its reaction time.
+closer the fitted primitive acts as if it were still farther away. Pairing each ``φ_t`` with
+``a_(t+d)`` (and its label ``z_(t+d)``) fits ``π`` itself, so the skill acts at once on what it
+sees: the demonstrator's policy without its reaction time.
 
 :func:`estimate_reaction_delay` picks ``d`` in ``0 .. max_delay`` as the shift whose per-label
 ridge least-squares fit (:mod:`primordial.least_squares`, the extraction's units) predicts

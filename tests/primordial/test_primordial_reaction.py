@@ -78,3 +78,11 @@ def test_without_labels_or_with_too_few_steps_it_is_refused():
     with pytest.raises(PrimordialError, match="one per sequence"):
         SkillExtractor(fit="ls", reaction_delay="auto").fit(
             [S], [A], labels=[z], delay_groups=["a", "b"])
+
+
+def test_a_short_session_takes_the_delay_of_all_sequences_together():
+    (S1, A1, z1), (S2, A2, z2) = _operator(5, seed=1), _operator(5, seed=2, T=150)
+    ext = SkillExtractor(fit="ls", reaction_delay="auto", novelty_folds=0).fit(
+        [S1, S2], [A1, A2], labels=[z1, z2], delay_groups=["demo", "corrections"])
+    assert ext.reaction_delays_.tolist() == [5, 5]
+    assert ext.diagnostics_["reaction_delay"]["pooled"] == ["corrections"]
