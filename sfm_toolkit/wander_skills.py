@@ -65,9 +65,10 @@ def _extractor(n_rays: int = 16) -> dict[str, Any]:
 #: the evidence): ``sfm-skills extract DATASET --use-labels --obs-keys ranges,bump,stalled
 #: --lags 0 --fit ls --hinges ranges:0.15,0.3,0.6 --minima ranges:0,1,2,14,15 --traces
 #: "bump:10,40;stalled:10,40" --gate-keys trace:bump,trace:stalled --action-envelope 0.03
-#: --gate-durations 1 --split-modes 8`` (:data:`WANDER_EXTRACT_ARGS`; the duration limits, the
-#: nearest range ahead and a primitive per way of a label (a turn to either side) chosen on
-#: styles 20-29's demonstrations, the ways checked on styles 30-39's).
+#: --gate-durations 1 --split-modes 8 --reaction-delay auto`` (:data:`WANDER_EXTRACT_ARGS`; the
+#: duration limits, the nearest range ahead, a primitive per way of a label (a turn to either
+#: side) and the operator's reaction delay taken out chosen on styles 20-29's demonstrations,
+#: the ways and the delay checked on styles 30-39's).
 WANDER_OBS_KEYS = ("ranges", "bump", "stalled")
 WANDER_LAGS = (0,)
 WANDER_USE_LABELS = True
