@@ -324,7 +324,8 @@ class SkillExtractor:
                       "split_modes": self.split_modes,
                       **({} if delay_diag is None else
                          {"reaction_delay": self.reaction_delay,
-                          "reaction_delays": delay_diag["delays"]})},
+                          "reaction_delays": delay_diag["delays"],
+                          "reaction_delay_unresolved": delay_diag["too_few_steps"]})},
         )
         self.labels_ = [np.r_[z, np.full(int(d), -1)] for z, d in
                         zip(z_list, shifts, strict=True)]
@@ -368,8 +369,9 @@ def _reaction_shifts(delay: int | str, groups: Sequence[Any] | None,
                      ) -> tuple[np.ndarray, dict[str, Any]]:
     """Each sequence's reaction delay ``(n,)`` (``delay``, or estimated per group; a group
     with fewer than ``REACTION_MIN_STEPS`` labelled steps takes the estimate over every
-    sequence) and the evidence ``{"delays": {group: d}, "held_out_rms": {group or "all": {d:
-    rms}}, "pooled": [groups given the estimate over every sequence]}``."""
+    sequence; with fewer than that in all, 0) and the evidence ``{"delays": {group: d},
+    "held_out_rms": {group or "all": {d: rms}}, "pooled": [groups given the estimate over every
+    sequence], "too_few_steps": [groups left at 0]}``."""
     n = len(F_list)
     g = [0] * n if groups is None else list(groups)
     if len(g) != n:
@@ -379,6 +381,7 @@ def _reaction_shifts(delay: int | str, groups: Sequence[Any] | None,
     delays: dict[str, int] = {}
     tables: dict[str, dict[int, float]] = {}
     pooled: list[str] = []
+    unresolved: list[str] = []
     for grp in order:
         idx = [i for i in range(n) if g[i] == grp]
         if delay != "auto":
@@ -387,19 +390,24 @@ def _reaction_shifts(delay: int | str, groups: Sequence[Any] | None,
             d, tables[str(grp)] = estimate_reaction_delay(
                 [F_list[i] for i in idx], [A_list[i] for i in idx], [z_list[i] for i in idx],
                 ridge_scale, ridge, cols)
-        else:  # a short session (a few takeovers): the delay of all the sequences together
+        elif sum(int(np.sum(z >= 0)) for z in z_list) >= REACTION_MIN_STEPS:
+            # a short session (a few takeovers): the delay of all the sequences together
             if "all" not in tables:
                 _, tables["all"] = estimate_reaction_delay(F_list, A_list, z_list,
                                                            ridge_scale, ridge, cols)
             d = min(tables["all"], key=tables["all"].__getitem__)
             pooled.append(str(grp))
+        else:  # too short a demonstration to tell: the pairs as recorded
+            d = 0
+            unresolved.append(str(grp))
         short = [i for i in idx if len(z_list[i]) <= d]
         if short:
             raise PrimordialError(f"sequence(s) {short} have {len(z_list[short[0]])} steps, not "
                                   f"more than the reaction delay {d}: drop them or lower it.")
         delays[str(grp)] = d
     shifts = np.array([delays[str(grp)] for grp in g], dtype=int)
-    return shifts, {"delays": delays, "held_out_rms": tables, "pooled": pooled}
+    return shifts, {"delays": delays, "held_out_rms": tables, "pooled": pooled,
+                    "too_few_steps": unresolved}
 
 
 def _own_scores(prims: Sequence[Any], F: np.ndarray, A: np.ndarray, z: np.ndarray

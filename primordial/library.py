@@ -219,24 +219,41 @@ class PrimitiveLibrary:
             raise PrimordialError("actions contain NaN/inf; repair or drop those steps.")
         return A
 
-    def scores(self, observations: Any, actions: Any) -> np.ndarray:
-        """``s (T, K)``: per-step normalised Mahalanobis score of the actions under each."""
+    @property
+    def reaction_delay(self) -> int:
+        """``d``: the reaction delay of the library's first dataset (``SkillExtractor
+        (reaction_delay=)``: its primitives map ``φ_t`` to ``a_(t+d)``), 0 without one."""
+        delays = self.metadata.get("reaction_delays") or {}
+        return int(next(iter(delays.values()))) if delays else 0
+
+    def scores(self, observations: Any, actions: Any, reaction_delay: int | None = None
+               ) -> np.ndarray:
+        """``s (T, K)``: per-step normalised Mahalanobis score of each action ``a_t`` under
+        each primitive, given the features ``φ_(t-d)`` it responds to (``d``: ``reaction_delay``,
+        default :attr:`reaction_delay`; before ``t = d``, ``φ_0``, as a delay embedding pads)."""
         F = self.features(observations)
         A = self._actions(actions, F.shape[0])
+        d = self.reaction_delay if reaction_delay is None else int(reaction_delay)
+        if d < 0:
+            raise PrimordialError(f"reaction_delay={d}: a delay in steps is >= 0.")
+        F = F[np.maximum(np.arange(F.shape[0]) - d, 0)]
         return np.stack([p.mahalanobis(F, A) / self.d_a for p in self.primitives], axis=1)
 
     def recognize(self, observations: Any, actions: Any, novelty: bool = True,
-                  temporal: bool = True) -> Segmentation | list[Segmentation]:
+                  temporal: bool = True, reaction_delay: int | None = None
+                  ) -> Segmentation | list[Segmentation]:
         """Which primitive explains each step (``-1``: none of them); see
         :mod:`primordial.recognition`. ``temporal``: use the training label process kept in the
-        gate (``False``: the switch penalty alone). A list of sequences gives a list of
+        gate (``False``: the switch penalty alone). ``reaction_delay``: the operator's delay
+        ``d`` in the recording (default: the library's, :attr:`reaction_delay`): each action is
+        scored against the features ``d`` steps before. A list of sequences gives a list of
         results."""
         if isinstance(observations, (list, tuple)):
             if not isinstance(actions, (list, tuple)) or len(actions) != len(observations):
                 raise PrimordialError("give one action sequence per observation sequence.")
-            return [self.recognize(o, a, novelty, temporal) for o, a in
+            return [self.recognize(o, a, novelty, temporal, reaction_delay) for o, a in
                     zip(observations, actions, strict=True)]
-        s = self.scores(observations, actions)
+        s = self.scores(observations, actions, reaction_delay)
         logdets = np.array([np.linalg.slogdet(p.residual_cov_)[1] for p in self.primitives])
         g = self.gate_model if temporal else None
         return recognize_features(s, logdets, self.thresholds, self.switch_penalty, self.d_a,

@@ -371,8 +371,9 @@ class ExtractionResult:
 
     def warnings(self) -> list[str]:
         """What the demonstrations cannot teach: the environment's expected labels
-        (``SkillDefaults.labels``) with no step, and gate keys whose observation never changes
-        (the gate cannot learn what to do when it does)."""
+        (``SkillDefaults.labels``) with no step, gate keys whose observation never changes
+        (the gate cannot learn what to do when it does), and datasets too short for their
+        operator's reaction delay to be estimated."""
         from primordial.features import TRACE_PREFIX
 
         lib, out = self.library, []
@@ -395,6 +396,11 @@ class ExtractionResult:
                 out.append(f"the gate reads {key!r}, but {obs_key!r} is {v.flat[0]:g} on every "
                            "demonstrated step: the gate cannot learn what to do when it "
                            "changes.")
+        short = lib.metadata.get("reaction_delay_unresolved") or []
+        if short:
+            out.append(f"{', '.join(short)}: too few labelled steps to estimate the operator's "
+                       "reaction delay, so observations and actions are paired as recorded; "
+                       "record longer or give --reaction-delay D.")
         return out
 
 
@@ -416,8 +422,9 @@ def _resolve(dataset_ids: str | Sequence[str], data_path: str | os.PathLike | No
         {"obs_keys": d.obs_keys, "lags": d.lags, "use_labels": d.use_labels}
     settings = {k: base[k] if v is None else v for k, v in given.items()}
     options = {**(dict(d.extractor) if d is not None else {}), **extractor_kwargs}
-    if not settings["use_labels"] and "split_modes" not in extractor_kwargs:
-        options.pop("split_modes", None)  # a default of the labelled fit (it splits labels)
+    for labelled in ("split_modes", "reaction_delay"):  # defaults of the labelled fit only
+        if not settings["use_labels"] and labelled not in extractor_kwargs:
+            options.pop(labelled, None)
     overridden = [] if d is None else (
         [k for k, v in given.items() if v is not None and _norm(v) != _norm(base[k])]
         + [k for k, v in extractor_kwargs.items() if _norm(d.extractor.get(k)) != _norm(v)])

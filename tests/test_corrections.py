@@ -102,13 +102,17 @@ def test_extract_from_demo_and_corrections_counts_the_operators_steps(recorded, 
     corr = skill_sequences(CORR, sensor_keys=["ranges"], data_path=root)
     flags = actor_flags(CORR, root)
     before = {q.name: q.n_samples_ for q in demo_only.library}
+    # each observation is paired with the action taken the operator's reaction time later
+    # (the Wander default): a step's label counts from the corrections' delay d on
+    d = lib.metadata["reaction_delays"][CORR]
     for p in lib:  # (a label the short demonstration lacks gets its own primitive)
-        gained = sum(int(np.sum((f == "operator") & (sq.labels == p.name)))
+        gained = sum(int(np.sum(((f == "operator") & (sq.labels == p.name))[d:]))
                      for f, sq in zip(flags, corr, strict=True))
         assert gained > 0 and p.n_samples_ == before.get(p.name, 0) + gained, p.name
     every = extract([DEMO, CORR], data_path=root, correction_steps="all")
+    d = every.library.metadata["reaction_delays"][CORR]
     assert sum(p.n_samples_ for p in every.library) == \
-        sum(p.n_samples_ for p in demo_only.library) + 1200
+        sum(p.n_samples_ for p in demo_only.library) + 1200 - d * len(corr)
 
 
 def test_corrections_need_the_supervised_fit(recorded):

@@ -154,6 +154,8 @@ def test_a_demonstration_without_escapes_is_named_in_the_summary(data):
     warnings = res.warnings()
     assert any("no 'back', 'turn' step" in w and "--policy skills.json" in w for w in warnings)
     assert any("'bump' is 0 on every demonstrated step" in w for w in warnings)
+    assert any("too few labelled steps to estimate the operator's reaction delay" in w
+               for w in warnings)  # 150 steps: the pairs as recorded, said
     assert all(f"warning: {w}" in res.summary() for w in warnings)
     full = extract("test/wander-v0", data_path=data)  # escapes: the labels are all there
     assert not any("step in the demonstration" in w for w in full.warnings())

@@ -86,3 +86,34 @@ def test_a_short_session_takes_the_delay_of_all_sequences_together():
         [S1, S2], [A1, A2], labels=[z1, z2], delay_groups=["demo", "corrections"])
     assert ext.reaction_delays_.tolist() == [5, 5]
     assert ext.diagnostics_["reaction_delay"]["pooled"] == ["corrections"]
+
+
+def test_recognition_scores_each_action_against_what_was_seen_before_it():
+    """Two labels with their own gains, acted on 6 steps late: the library (delay 6) recognises
+    the recorded labels; scoring each action against the view of its own step does not."""
+    rng = np.random.default_rng(4)
+    T, d = 3000, 6
+    S = np.zeros((T, 3))
+    for t in range(1, T):
+        S[t] = 0.9 * S[t - 1] + 0.3 * rng.standard_normal(3)
+    z = (np.arange(T) // 250) % 2
+    gains = np.stack([K_TRUE, -K_TRUE[::-1]])
+    seen = np.r_[np.repeat(S[:1], d, axis=0), S[:T - d]]
+    A = np.einsum("tij,tj->ti", gains[z], seen) + 0.02 * rng.standard_normal((T, 2))
+    lib = SkillExtractor(fit="ls", reaction_delay="auto", novelty_folds=0).fit(
+        [S], [A], labels=[z]).library_
+    assert lib.reaction_delay == d
+    aligned = lib.recognize(S, A).labels
+    stale = lib.recognize(S, A, reaction_delay=0).labels
+    assert np.mean(aligned == z) > 0.95
+    assert np.mean(stale == z) < np.mean(aligned == z) - 0.1
+    with pytest.raises(PrimordialError, match="reaction_delay"):
+        lib.recognize(S, A, reaction_delay=-1)
+
+
+def test_too_short_a_demonstration_keeps_the_pairs_as_recorded_and_says_so():
+    S, A, z = _operator(3, T=150)
+    ext = SkillExtractor(fit="ls", reaction_delay="auto", novelty_folds=0).fit(
+        [S], [A], labels=[z])
+    assert ext.reaction_delays_.tolist() == [0]
+    assert ext.diagnostics_["reaction_delay"]["too_few_steps"] == ["0"]
