@@ -143,6 +143,7 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
     ("docs/recording.md", "does worse: {}; none meets", "wander_corrections", "bc_final", str),
     # PPO's learning curve (benchmarks/wander_ppo.py) and its time to the skill's level
     *[("docs/wander_skill.md", "{}", "wander_ppo", f"curve_rows.{i}", str) for i in range(11)],
+    *[("docs/recording.md", "{}", "wander_collisions", f"table_rows.{i}", str) for i in range(17)],
     ("docs/wander_skill.md", "PPO needs **{} environment steps", "wander_ppo",
      "to_skill_level.steps", str),
     ("README.md", "PPO needs {} k environment steps", "wander_ppo", "to_skill_level.steps_k",
@@ -253,6 +254,8 @@ def _derived(name: str, data: dict[str, Any]) -> dict[str, Any]:
                                   "level": f"coverage {level['coverage']:.3f}, stuck "
                                            f"{level['stuck_fraction']:.3f}"}
         data["last"] = data["curve"][-1]
+    if name == "wander_collisions":  # docs/recording.md: where the corrected skills collide
+        data["table_rows"] = [_collision_row(c) for c in data["controllers"]]
     if name == "wander_styles":  # docs/wander_skill.md section 5: the item-2 table, row by row
         data["table_rows"] = [_style_row(d) for d in data["demos"]]
     if name == "wander_demonstrators":  # each demonstrator beside its skill (wander_styles)
@@ -299,6 +302,20 @@ def _derived(name: str, data: dict[str, Any]) -> dict[str, Any]:
             r["table_head"] = (f"{r['train_wall_s']:.0f} | {bold}{r['summary']['coverage']:.3f}"
                                f"{bold}")
     return data
+
+
+def _collision_row(c: dict[str, Any]) -> str:
+    """A controller's row of the collisions table (``benchmarks/wander_collisions.py``)."""
+    s = c["summary"]
+    z = s["per_minute_by_zone"]
+
+    def f(v: float | None) -> str:
+        return "-" if v is None else f"{v:.2f}"
+
+    return (f"| {c['label']} | {s['collisions_per_minute']:.2f} | {z['front']:.2f} | "
+            f"{z['side']:.2f} | {z['back']:.2f} | {s['approaches_per_minute']:.2f} | "
+            f"{s['approach_collided_share']:.2f} | {f(s['front_median_v_before'])} | "
+            f"{f(s['side_median_v_before'])} | {f(s['side_median_front_before'])} |")
 
 
 def _style_row(d: dict[str, Any]) -> str:
