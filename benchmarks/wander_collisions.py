@@ -87,10 +87,12 @@ def arena_job(job: dict[str, Any]) -> dict[str, Any]:
     arena, steps = int(job["arena"]), int(job["steps"])
     env = gym.make("sfm_envs/Wander-v0", arena_seed=arena, max_episode_steps=steps)
     base = env.unwrapped
-    zones, front = _zones(base.n_rays), _zones(base.n_rays) == "front"
+    zones = _zones(base.n_rays)
+    front = zones == "front"
     ctrl, acting = _controller(job["controller"], env)
     det = job["controller"] != TEACHER
     obs, _ = env.reset(seed=arena)
+    f = float(np.min(obs["ranges"][front])) * base.max_range  # nearest range ahead, m
     state, start, bumped = None, np.ones(1, dtype=bool), False
     acts, fronts, events = [], [], []
     close_at, close_hit, approaches = None, False, []
@@ -99,7 +101,7 @@ def arena_job(job: dict[str, Any]) -> dict[str, Any]:
         start = np.zeros(1, dtype=bool)
         a = np.asarray(a, dtype=float).reshape(2)
         acts.append(a)
-        fronts.append(float(np.min(obs["ranges"][front])) * base.max_range)
+        fronts.append(f)
         who = acting()
         obs, _, terminated, truncated, info = env.step(a)
         d = np.asarray(obs["ranges"], dtype=float) * base.max_range

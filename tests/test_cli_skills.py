@@ -293,22 +293,30 @@ def test_wander_hinges_traces_and_ls_from_the_command_line(wander_data, tmp_path
     assert "arena 7:" in out and "steps acted by each primitive: cruise" in out
 
 
-def test_split_modes_is_a_default_and_an_option(tmp_path, capsys):
+WAYS = "test/wander-ways-v0"
+
+
+@pytest.fixture(scope="module")
+def ways_data(tmp_path_factory):
+    """2 minutes of the default teacher with six escapes, three turning each way."""
+    root = tmp_path_factory.mktemp("wander_ways")
+    record(WANDER, WAYS, task="wander", device="scripted", episodes=1, seed=1037,
+           data_path=root, max_episode_steps=2400, stochastic=True, progress=False,
+           stream=io.StringIO())
+    return root
+
+
+def test_split_modes_is_a_default_and_an_option(ways_data, tmp_path, capsys):
     """Wander's default fits a turn primitive per way; --split-modes overrides the separation."""
-    # 2 minutes of the default teacher with six escapes, three turning each way
-    record(WANDER, "test/wander-ways-v0", task="wander", device="scripted", episodes=1,
-           seed=1037, data_path=tmp_path, max_episode_steps=2400, stochastic=True,
-           progress=False, stream=io.StringIO())
     path = tmp_path / "ways.json"
-    code, out, err = run(capsys, "extract", "test/wander-ways-v0", "-o", path, "--data-path",
-                         tmp_path)
+    code, out, err = run(capsys, "extract", WAYS, "-o", path, "--data-path", ways_data)
     assert code == 0, err
     assert "more than 8 within-run sigmas apart in action: one per way" in out
     assert "[2] turn/1" in out and "[3] turn/2" in out
     assert PrimitiveLibrary.load(path).metadata["primitive_labels"] == [
         "cruise", "back", "turn", "turn"]
-    code, out, err = run(capsys, "extract", "test/wander-ways-v0", "-o", tmp_path / "whole.json",
-                         "--split-modes", "1e9", "--data-path", tmp_path)
+    code, out, err = run(capsys, "extract", WAYS, "-o", tmp_path / "whole.json",
+                         "--split-modes", "1e9", "--data-path", ways_data)
     assert code == 0, err
     assert "overridden: split_modes" in out
     lib = PrimitiveLibrary.load(tmp_path / "whole.json")
@@ -316,29 +324,23 @@ def test_split_modes_is_a_default_and_an_option(tmp_path, capsys):
     assert lib.metadata["split_modes"] == 1e9
 
 
-def test_reaction_delay_is_a_default_and_an_option(tmp_path, capsys):
+def test_reaction_delay_is_a_default_and_an_option(ways_data, tmp_path, capsys):
     """Wander's default pairs each observation with the action its teacher took its reaction
     time later (the default teacher: 4 steps, found from the data); --reaction-delay D sets it,
     and a bad value says what to give."""
-    record(WANDER, "test/wander-delay-v0", task="wander", device="scripted", episodes=1,
-           seed=1037, data_path=tmp_path, max_episode_steps=2400, stochastic=True,
-           progress=False, stream=io.StringIO())
     path = tmp_path / "auto.json"
-    code, out, err = run(capsys, "extract", "test/wander-delay-v0", "-o", path, "--data-path",
-                         tmp_path)
+    code, out, err = run(capsys, "extract", WAYS, "-o", path, "--data-path", ways_data)
     assert code == 0, err
     assert "--reaction-delay auto" in out
     assert "each observation paired with the action taken 4 steps later" in out
-    assert PrimitiveLibrary.load(path).metadata["reaction_delays"] == {
-        "test/wander-delay-v0": 4}
-    code, out, err = run(capsys, "extract", "test/wander-delay-v0", "-o", tmp_path / "d0.json",
-                         "--reaction-delay", "0", "--data-path", tmp_path)
+    assert PrimitiveLibrary.load(path).metadata["reaction_delays"] == {WAYS: 4}
+    code, out, err = run(capsys, "extract", WAYS, "-o", tmp_path / "d0.json",
+                         "--reaction-delay", "0", "--data-path", ways_data)
     assert code == 0, err
     assert "overridden: reaction_delay" in out
-    assert PrimitiveLibrary.load(tmp_path / "d0.json").metadata["reaction_delays"] == {
-        "test/wander-delay-v0": 0}
+    assert PrimitiveLibrary.load(tmp_path / "d0.json").metadata["reaction_delays"] == {WAYS: 0}
     with pytest.raises(SystemExit) as stop:
-        run(capsys, "extract", "test/wander-delay-v0", "-o", tmp_path / "x.json",
-            "--reaction-delay", "soon", "--data-path", tmp_path)
+        run(capsys, "extract", WAYS, "-o", tmp_path / "x.json",
+            "--reaction-delay", "soon", "--data-path", ways_data)
     assert stop.value.code == 2
     assert "give a delay in steps (an int >= 0) or auto" in capsys.readouterr().err
