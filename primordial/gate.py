@@ -51,14 +51,23 @@ docs/wander_skill.md).
 
 Ways of one label (optional: ``groups g (K,)``, the label of each primitive; from
 ``SkillExtractor(split_modes=)``, :mod:`primordial.modes`): primitives that are ways of one
-label (a turn to the left and one to the right) share that label's Gaussian, and in the filter
-the label stays with ``ρ``, each way only with itself, and is left for each other label with
-``(1 - ρ)/(G - 1)`` spread over its ways (so the labels' filtered probabilities are those of
-the chain over labels). The choice picks the label (its ways' probabilities summed), then the
-way: the one running if it is a way of that label, else the predecessor's most frequent
-demonstrated successor among them (``A``; at a start ``π⁰``), held for the label's whole run.
-The features cannot tell the ways apart (the choice of way is not in them), so it is the choice
-state that holds it. Duration limits and bans act on labels: a hand-over leaves the label.
+label (a turn to the left and one to the right). Each way's Gaussian is that of its own steps
+with the label's (all its ways' steps) as a prior worth ``r_0`` runs (:data:`WAY_PRIOR_RUNS`):
+``μ_k = w μ̂_k + (1 - w) μ_g``, ``Σ_k = w Σ̂_k + (1 - w) Σ_g``, ``w = r_k / (r_k + r_0)``,
+``r_k`` the training runs of way ``k`` (the steps of one run are one context, not independent
+draws). A way shown in many runs keeps its own: on Wander a corrected turn came in two ways,
+the demonstrator's after backing off and the correcting teacher's against a wall; one shared
+Gaussian broad over both lost to cruise after every back-up, and the skill backed and cruised
+into one wall for most of an episode. A way from a single run stays near the label's: fitted
+apart, a way from one escape started without contact (its traces all 0) had a Gaussian so
+narrow that it won wherever nothing touched. In the filter the label stays with ``ρ``, each
+way only with itself, and is left for each other label with ``(1 - ρ)/(G - 1)`` spread over its
+ways. The choice picks the label (its ways' probabilities summed), then the way: the one
+running if it is a way of that label, else the predecessor's most frequent demonstrated
+successor among them (``A``; at a start ``π⁰``), held for the label's whole run. The features
+need not tell the ways apart (a side chosen when a turn starts is not in them), so it is the
+choice state that holds the way. Duration limits and bans act on labels: a hand-over leaves
+the label.
 """
 
 from __future__ import annotations
@@ -76,6 +85,8 @@ __all__ = ["ObservationGate", "label_process"]
 GATE_RIDGE = 1e-3
 #: ``χ²`` quantile beyond which the features are out of every primitive's distribution.
 OOD_QUANTILE = 0.999
+#: How many runs of a way its label's Gaussian counts for, as the prior of the way's own.
+WAY_PRIOR_RUNS = 1.0
 
 
 class ObservationGate:
@@ -159,7 +170,7 @@ class ObservationGate:
         run of k)`` and ``l_k`` its shortest inner run (module docstring; ``None``: none),
         taken in ``duration_labels`` ``[z_j (T_j,)]`` where given (``None``: ``labels``);
         ``groups (K,)``: the label each primitive is a way of (module docstring; ``None``: each
-        its own), whose Gaussian its ways share."""
+        its own), whose Gaussian is its ways' prior."""
         cols = None if columns is None else np.asarray(columns, dtype=int).reshape(-1)
         scale = np.asarray(scale, dtype=np.float64)
         U = np.concatenate(features) / scale
@@ -175,20 +186,21 @@ class ObservationGate:
         covs = np.zeros((n_primitives, d, d))
         counts = np.zeros(n_primitives)
         tied = _groups(groups, n_primitives)
+        n_ways = np.bincount(tied)[tied]
+        runs = _run_counts(labels, n_primitives)
         for k in range(n_primitives):
-            Uk = U[np.isin(z, np.flatnonzero(tied == tied[k]))]
             counts[k] = np.sum(z == k)
-            if Uk.shape[0] == 0:
-                means[k], covs[k] = U.mean(0), np.cov(U.T).reshape(d, d)
-            else:
-                means[k] = Uk.mean(0)
-                D = Uk - means[k]
-                covs[k] = D.T @ D / max(Uk.shape[0], 1)
+            means[k], covs[k] = _moments(U[np.isin(z, np.flatnonzero(tied == tied[k]))], U)
+            if n_ways[k] > 1 and counts[k] > 0:
+                # a way: its own steps' moments, the label's a prior worth WAY_PRIOR_RUNS runs
+                mean, cov = _moments(U[z == k], U)
+                w = runs[k] / (runs[k] + WAY_PRIOR_RUNS)
+                means[k] = w * mean + (1.0 - w) * means[k]
+                covs[k] = w * cov + (1.0 - w) * covs[k]
             covs[k] += GATE_RIDGE * np.eye(d)
         n_switch = sum(int(np.sum(zi[1:] != zi[:-1])) for zi in labels)
         stay = float(np.clip(1.0 - (n_switch + 1) / z.size, 0.5, 0.999))
         # a label's prior (counts + 1) / (N + G), shared by its ways in proportion (counts + 1)
-        n_ways = np.bincount(tied)[tied]
         label_counts = np.bincount(tied, weights=counts)[tied]
         prior = ((label_counts + 1.0) / (counts.sum() + tied.max() + 1)
                  * (counts + 1.0) / (label_counts + n_ways))
@@ -348,6 +360,26 @@ class ObservationGate:
         return cls(d["means"], d["covs"], d["log_prior"], d["stay"], d["scale"],
                    d.get("transitions"), d.get("initial"), d.get("features"),
                    d.get("min_duration"), d.get("max_duration"), d.get("groups"))
+
+
+def _moments(Uk: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean ``(d,)`` and covariance ``(d, d)`` (divisor n) of the steps ``Uk (n, d)``; of all
+    the steps ``U`` when there are none (a primitive without training steps)."""
+    d = U.shape[1]
+    if Uk.shape[0] == 0:
+        return U.mean(0), np.cov(U.T).reshape(d, d)
+    D = Uk - Uk.mean(0)
+    return Uk.mean(0), D.T @ D / Uk.shape[0]
+
+
+def _run_counts(labels: Sequence[np.ndarray], n_primitives: int) -> np.ndarray:
+    """``(K,)`` the number of runs of each label over the sequences ``[z_i (T_i,)]``."""
+    runs = np.zeros(int(n_primitives))
+    for z in labels:
+        z = np.asarray(z, dtype=int)
+        if z.size:
+            np.add.at(runs, z[np.r_[0, np.flatnonzero(np.diff(z)) + 1]], 1)
+    return runs
 
 
 def _groups(v: Sequence[int] | None, k: int) -> np.ndarray:

@@ -1,10 +1,11 @@
 """Ways of one label in the observation gate (``ObservationGate(groups=)``, from
-``SkillExtractor(split_modes=)``): a shared Gaussian, the label chain's probabilities, the way
-chosen at the label's entry and held."""
+``SkillExtractor(split_modes=)``): each way's Gaussian with its label's as a prior counted in
+runs, the label chain in the filter, the way chosen at the label's entry and held."""
 
 import numpy as np
 import pytest
 
+import primordial.gate as gate_module
 from primordial import ObservationGate
 
 CRUISE, BACK, LEFT, RIGHT = 0, 1, 2, 3
@@ -31,18 +32,67 @@ def _gates(**kw):
     return ways, whole, F
 
 
-def test_ways_share_their_label_gaussian_and_the_filter_is_the_label_chain():
+def test_each_way_has_its_own_gaussian_with_its_label_as_a_prior_of_one_run():
     ways, whole, F = _gates()
-    assert np.array_equal(ways.means[LEFT], ways.means[RIGHT])
-    np.testing.assert_allclose(ways.means[:3], whole.means, rtol=1e-12)
+    z = _runs()[1][0]
+    for way, runs in ((LEFT, 4), (RIGHT, 2)):  # shown 4 and 2 times
+        w = runs / (runs + gate_module.WAY_PRIOR_RUNS)
+        own = F[0][z == way].mean(0)
+        np.testing.assert_allclose(ways.means[way], w * own + (1 - w) * whole.means[2],
+                                   rtol=1e-12)
+    np.testing.assert_allclose(ways.means[:2], whole.means[:2], rtol=1e-12)  # not ways: as is
     P = np.exp(ways._logP)
     np.testing.assert_allclose(P.sum(1), 1.0)
     assert P[LEFT, RIGHT] < 1e-200 and P[RIGHT, LEFT] < 1e-200  # ways never follow each other
-    post = ways.filter(F[0])
-    label = np.c_[post[:, :2], post[:, 2] + post[:, 3]]
-    np.testing.assert_allclose(label, whole.filter(F[0]), atol=1e-9)
+    np.testing.assert_allclose(P[BACK, LEFT] + P[BACK, RIGHT], np.exp(whole._logP)[BACK, 2])
     assert ObservationGate.from_dict(ways.to_dict()).groups.tolist() == [0, 1, 2, 2]
     assert whole.to_dict()["groups"] is None  # files without ways stay as they were
+
+
+def _two_contexts(jam_run: bool, seed: int = 1):
+    """Cruise near 0 (spread 0.2), back near (3, -3), and a turn done in two ways: after
+    backing off, near (0.4, 0.4) (spread 0.1, 6 runs), and against a wall, near (6, 6) (spread
+    1, 6 runs); with ``jam_run``, one more way shown once, exactly where cruise is (features 0)."""
+    rng = np.random.default_rng(seed)
+    F, z = [], []
+    for _ in range(6):
+        for label, centre, spread in ((CRUISE, 0.0, 0.2), (BACK, (3.0, -3.0), 0.3),
+                                      (LEFT, 0.4, 0.1), (CRUISE, 0.0, 0.2), (RIGHT, 6.0, 1.0)):
+            F.append(np.asarray(centre) + spread * rng.standard_normal((20, 2)))
+            z.append(np.full(20, label))
+    if jam_run:
+        F.append(np.zeros((20, 2)))
+        z.append(np.full(20, 4))
+    return [np.concatenate(F)], [np.concatenate(z)]
+
+
+def _label_posterior(gate, f) -> np.ndarray:
+    """``(G,)`` the labels' probabilities after 30 steps at features ``f``."""
+    state = None
+    for _ in range(30):
+        state = gate.step(state, np.asarray(f, float)[None])
+    return np.bincount(gate.groups, weights=gate.posterior(state)[0])
+
+
+def test_a_way_shown_in_many_runs_is_recognised_where_the_shared_gaussian_is_not():
+    F, z = _two_contexts(jam_run=False)
+    ways = ObservationGate.fit(F, z, 4, np.ones(2), groups=[0, 1, 2, 2])
+    shared = ObservationGate.fit(F, [np.where(zi == RIGHT, LEFT, zi) for zi in z], 4,
+                                 np.ones(2), groups=[0, 1, 2, 2])
+    after_backing = [0.4, 0.4]
+    assert _label_posterior(ways, after_backing)[2] > 0.99
+    assert _label_posterior(shared, after_backing)[0] > 0.9  # one broad turn loses to cruise
+    assert _label_posterior(ways, [0.0, 0.0])[0] > 0.99
+
+
+def test_a_way_shown_once_stays_near_its_label_and_does_not_win_where_cruise_is(monkeypatch):
+    F, z = _two_contexts(jam_run=True)
+    groups = [0, 1, 2, 2, 2]
+    ways = ObservationGate.fit(F, z, 5, np.ones(2), groups=groups)
+    assert _label_posterior(ways, [0.0, 0.0])[0] > 0.9
+    monkeypatch.setattr(gate_module, "WAY_PRIOR_RUNS", 0.0)  # each way fitted apart
+    apart = ObservationGate.fit(F, z, 5, np.ones(2), groups=groups)
+    assert _label_posterior(apart, [0.0, 0.0])[2] > 0.9  # the one jam run wins over cruise
 
 
 def test_the_way_is_chosen_on_entry_and_held_for_the_label_run():
