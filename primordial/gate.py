@@ -56,9 +56,9 @@ with the label's (all its ways' steps) as a prior worth ``r_0`` runs (:data:`WAY
 ``μ_k = w μ̂_k + (1 - w) μ_g``, ``Σ_k = w Σ̂_k + (1 - w) Σ_g``, ``w = r_k / (r_k + r_0)``,
 ``r_k`` the training runs of way ``k`` (the steps of one run are one context, not independent
 draws). A way shown in many runs keeps its own: on Wander a corrected turn came in two ways,
-the demonstrator's after backing off and the correcting teacher's against a wall; one shared
-Gaussian broad over both lost to cruise after every back-up, and the skill backed and cruised
-into one wall for most of an episode. A way from a single run stays near the label's: fitted
+one taken mostly after backing off, one mostly pressed against a wall; one shared Gaussian
+broad over both lost to cruise after every back-up, and the skill backed and cruised into one
+wall for most of an episode. A way from a single run stays near the label's: fitted
 apart, a way from one escape started without contact (its traces all 0) had a Gaussian so
 narrow that it won wherever nothing touched. In the filter the label stays with ``ρ``, each
 way only with itself, and is left for each other label with ``(1 - ρ)/(G - 1)`` spread over its
