@@ -378,6 +378,7 @@ def _reaction_shifts(delay: int | str, groups: Sequence[Any] | None,
         raise PrimordialError(f"delay_groups has {len(g)} entries for {n} sequences: give one "
                               "per sequence (e.g. its dataset id).")
     order = list(dict.fromkeys(g))
+    labelled = [int(np.sum(z >= 0)) for z in z_list]
     delays: dict[str, int] = {}
     tables: dict[str, dict[int, float]] = {}
     pooled: list[str] = []
@@ -386,11 +387,11 @@ def _reaction_shifts(delay: int | str, groups: Sequence[Any] | None,
         idx = [i for i in range(n) if g[i] == grp]
         if delay != "auto":
             d = int(delay)
-        elif sum(int(np.sum(z_list[i] >= 0)) for i in idx) >= REACTION_MIN_STEPS:
+        elif sum(labelled[i] for i in idx) >= REACTION_MIN_STEPS:
             d, tables[str(grp)] = estimate_reaction_delay(
                 [F_list[i] for i in idx], [A_list[i] for i in idx], [z_list[i] for i in idx],
                 ridge_scale, ridge, cols)
-        elif sum(int(np.sum(z >= 0)) for z in z_list) >= REACTION_MIN_STEPS:
+        elif sum(labelled) >= REACTION_MIN_STEPS:
             # a short session (a few takeovers): the delay of all the sequences together
             if "all" not in tables:
                 _, tables["all"] = estimate_reaction_delay(F_list, A_list, z_list,

@@ -79,6 +79,8 @@ import numpy as np
 from scipy.special import logsumexp
 from scipy.stats import chi2
 
+from primordial.recognition import runs as label_runs
+
 __all__ = ["ObservationGate", "label_process"]
 
 #: Variance added to each scaled feature's covariance (scaled spread = 1).
@@ -187,7 +189,8 @@ class ObservationGate:
         counts = np.zeros(n_primitives)
         tied = _groups(groups, n_primitives)
         n_ways = np.bincount(tied)[tied]
-        runs = _run_counts(labels, n_primitives)
+        runs = np.bincount([k for zi in labels for _, _, k in label_runs(np.asarray(zi))],
+                           minlength=n_primitives)  # the runs of each primitive
         for k in range(n_primitives):
             counts[k] = np.sum(z == k)
             means[k], covs[k] = _moments(U[np.isin(z, np.flatnonzero(tied == tied[k]))], U)
@@ -370,16 +373,6 @@ def _moments(Uk: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return U.mean(0), np.cov(U.T).reshape(d, d)
     D = Uk - Uk.mean(0)
     return Uk.mean(0), D.T @ D / Uk.shape[0]
-
-
-def _run_counts(labels: Sequence[np.ndarray], n_primitives: int) -> np.ndarray:
-    """``(K,)`` the number of runs of each label over the sequences ``[z_i (T_i,)]``."""
-    runs = np.zeros(int(n_primitives))
-    for z in labels:
-        z = np.asarray(z, dtype=int)
-        if z.size:
-            np.add.at(runs, z[np.r_[0, np.flatnonzero(np.diff(z)) + 1]], 1)
-    return runs
 
 
 def _groups(v: Sequence[int] | None, k: int) -> np.ndarray:
