@@ -249,15 +249,20 @@ WANDER = "sfm_envs/Wander-v0"
 WANDER_DEMO = "test/wander-cli-v0"
 
 
+def _record_teacher(tmp_path_factory, dataset_id: str, seed: int, steps: int):
+    """A directory holding one stochastic episode of ``steps`` steps of the Wander teacher."""
+    root = tmp_path_factory.mktemp(dataset_id.replace("/", "_"))
+    record(WANDER, dataset_id, task="wander", device="scripted", episodes=1, seed=seed,
+           data_path=root, max_episode_steps=steps, stochastic=True, progress=False,
+           stream=io.StringIO())
+    return root
+
+
 @pytest.fixture(scope="module")
 def wander_data(tmp_path_factory):
     """60 s of the Wander teacher with escapes (cruise, back, turn labels): enough steps of
     each for primitives on 56 step features (30 s held 35 back steps)."""
-    root = tmp_path_factory.mktemp("wander_cli")
-    record(WANDER, WANDER_DEMO, task="wander", device="scripted", episodes=1, seed=1027,
-           data_path=root, max_episode_steps=1200, stochastic=True, progress=False,
-           stream=io.StringIO())
-    return root
+    return _record_teacher(tmp_path_factory, WANDER_DEMO, seed=1027, steps=1200)
 
 
 def test_wander_hinges_traces_and_ls_from_the_command_line(wander_data, tmp_path, capsys):
@@ -299,11 +304,7 @@ WAYS = "test/wander-ways-v0"
 @pytest.fixture(scope="module")
 def ways_data(tmp_path_factory):
     """2 minutes of the default teacher with six escapes, three turning each way."""
-    root = tmp_path_factory.mktemp("wander_ways")
-    record(WANDER, WAYS, task="wander", device="scripted", episodes=1, seed=1037,
-           data_path=root, max_episode_steps=2400, stochastic=True, progress=False,
-           stream=io.StringIO())
-    return root
+    return _record_teacher(tmp_path_factory, WAYS, seed=1037, steps=2400)
 
 
 def test_split_modes_is_a_default_and_an_option(ways_data, tmp_path, capsys):
