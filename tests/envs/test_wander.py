@@ -17,7 +17,7 @@ import sfm_envs  # noqa: F401
 from sfm_envs.assets import make_wander_robot_urdf as spec
 from sfm_envs.envs.wander import WanderEnv
 from sfm_envs.envs.wander.arena import FINE, generate_arena
-from sfm_envs.envs.wander.metrics import EpisodeRecorder, episode_metrics, summarize
+from sfm_envs.envs.wander.metrics import EpisodeRecorder, episode_metrics, jam_spans, summarize
 from sfm_envs.operators import NaiveAvoider, WanderTeacher, make_naive_controller, make_operator
 from sfm_envs.robots.wander_robot import MAX_WHEEL_SPEED, RAY_HEIGHT, RAY_START, WanderRobot
 from sfm_envs.sim import Simulation
@@ -561,3 +561,9 @@ def test_metrics_on_a_synthetic_trajectory():
     assert s["longest_stuck"] == pytest.approx(m.longest_stuck)
     with pytest.raises(ValueError, match="stalled"):
         episode_metrics(xy, stalled[:-1], dt, 0, 0.0)
+    # the same jams as steps: onset 192, escaped at 345; cut at 300, open until the end
+    assert jam_spans(xy, stalled, dt).tolist() == [[192, 345]]
+    assert jam_spans(xy[:300], stalled[:300], dt).tolist() == [[192, 300]]
+    assert jam_spans(xy[:100], stalled[:100], dt).shape == (0, 2)
+    with pytest.raises(ValueError, match="dt"):
+        jam_spans(xy, stalled, 0.0)

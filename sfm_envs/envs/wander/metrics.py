@@ -1,7 +1,8 @@
 """Wander episode metrics (``sfm_envs/Wander-v0``): coverage, collisions, stalls, jams, escapes.
 
 Record an episode with :class:`EpisodeRecorder` (``record(info)`` after every ``env.step``), or
-pass the arrays to :func:`episode_metrics` directly.
+pass the arrays to :func:`episode_metrics` directly; :func:`jam_spans` gives the steps each jam
+started and ended at.
 
 Definitions (times in s, distances in m)
 -----------------------------------------
@@ -37,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["EpisodeMetrics", "EpisodeRecorder", "episode_metrics", "summarize",
+__all__ = ["EpisodeMetrics", "EpisodeRecorder", "episode_metrics", "jam_spans", "summarize",
            "STUCK_RADIUS", "STUCK_TIME", "ESCAPE_DISTANCE"]
 
 STUCK_RADIUS = 0.15  # m
@@ -83,6 +84,43 @@ def _stuck_windows(xy: np.ndarray, w: int, radius: float) -> np.ndarray:
     return out
 
 
+def jam_spans(
+    xy: np.ndarray,
+    stalled: np.ndarray,
+    dt: float,
+    stuck_radius: float = STUCK_RADIUS,
+    stuck_time: float = STUCK_TIME,
+    escape_distance: float = ESCAPE_DISTANCE,
+) -> np.ndarray:
+    """``(n_jams, 2)`` int: each jam's onset step and the step it escaped at (``n``, the number
+    of steps, for a jam still open at the end), by the module docstring's definitions.
+
+    ``xy (n, 2)`` robot positions (m) and ``stalled (n,)`` the stall flag after each step;
+    ``dt`` seconds per step.
+    """
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    stalled = np.asarray(stalled, dtype=bool).reshape(-1)
+    n = len(xy)
+    if len(stalled) != n:
+        raise ValueError(f"xy has {n} steps but stalled has {len(stalled)}; they must match.")
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt={dt!r} s must be positive and finite.")
+    window_onset = _stuck_windows(xy, int(round(stuck_time / dt)), stuck_radius)
+    spans: list[tuple[int, int]] = []
+    i = 0
+    while i < n:
+        if stalled[i] or window_onset[i]:
+            anchor = xy[i]
+            j = i + 1
+            while j < n and (stalled[j] or math.hypot(*(xy[j] - anchor)) <= escape_distance):
+                j += 1
+            spans.append((i, j))
+            i = j + 1
+        else:
+            i += 1
+    return np.asarray(spans, dtype=int).reshape(-1, 2)
+
+
 def episode_metrics(
     xy: np.ndarray,
     stalled: np.ndarray,
@@ -109,40 +147,10 @@ def episode_metrics(
     xy = np.asarray(xy, dtype=float).reshape(-1, 2)
     stalled = np.asarray(stalled, dtype=bool).reshape(-1)
     n = len(xy)
-    if len(stalled) != n:
-        raise ValueError(f"xy has {n} steps but stalled has {len(stalled)}; they must match.")
-    if not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt={dt!r} s must be positive and finite.")
+    spans = jam_spans(xy, stalled, dt, stuck_radius, stuck_time, escape_distance)
+    lengths = (spans[:, 1] - spans[:, 0]) * dt
+    escaped = spans[:, 1] < n
     duration = n * dt
-    w = int(round(stuck_time / dt))
-    window_onset = _stuck_windows(xy, w, stuck_radius)
-    escapes: list[float] = []
-    jam_xy: list[np.ndarray] = []
-    jam_durations: list[float] = []
-    stuck_steps = 0
-    longest = 0.0
-    n_jams = n_unescaped = 0
-    i = 0
-    while i < n:
-        if stalled[i] or window_onset[i]:
-            onset = i
-            anchor = xy[i]
-            j = i + 1
-            while j < n and (stalled[j] or math.hypot(*(xy[j] - anchor)) <= escape_distance):
-                j += 1
-            n_jams += 1
-            length = (j - onset) * dt
-            jam_xy.append(anchor)
-            jam_durations.append(length)
-            stuck_steps += j - onset
-            longest = max(longest, length)
-            if j < n:
-                escapes.append(length)
-            else:
-                n_unescaped += 1
-            i = j + 1
-        else:
-            i += 1
     minutes = duration / 60.0
     return EpisodeMetrics(
         duration=duration,
@@ -150,13 +158,13 @@ def episode_metrics(
         collisions=int(collisions),
         collisions_per_minute=float(collisions / minutes) if minutes > 0 else 0.0,
         stalled_fraction=float(stalled.mean()) if n else 0.0,
-        stuck_fraction=stuck_steps / n if n else 0.0,
-        n_jams=n_jams,
-        n_unescaped=n_unescaped,
-        longest_stuck=longest,
-        escape_times=np.asarray(escapes),
-        jam_xy=np.asarray(jam_xy).reshape(-1, 2),
-        jam_durations=np.asarray(jam_durations),
+        stuck_fraction=int((spans[:, 1] - spans[:, 0]).sum()) / n if n else 0.0,
+        n_jams=len(spans),
+        n_unescaped=int((~escaped).sum()),
+        longest_stuck=float(lengths.max()) if len(spans) else 0.0,
+        escape_times=lengths[escaped],
+        jam_xy=xy[spans[:, 0]].reshape(-1, 2),
+        jam_durations=lengths,
     )
 
 
