@@ -1,4 +1,5 @@
-"""Where Wander controllers collide: each collision by acting primitive, contact side and speed.
+"""Where Wander controllers collide and how they escape: collisions by acting primitive, contact
+side and speed; each escape's phases.
 
 Item 3 of issue 18 asks corrected skills to collide at most 1.1 x as often as the teacher, and
 that is the target they miss most (``docs/recording.md``). A count alone cannot say why, so this
@@ -11,7 +12,17 @@ each library file given) in arenas ``FIRST .. FIRST + N - 1`` x ``M`` min and ta
   the mean forward speed ``v = (l + r) / 2`` and turn rate ``w = (r - l) / 2`` of the 10 actions
   before, and the nearest range ahead (front +-45 degrees) 10 steps before, m;
 * the close approaches: entries into ``front < 0.15 m`` (left again once beyond 0.25 m) per
-  minute, and the share of them that end in a collision.
+  minute, and the share of them that end in a collision;
+* every escaped jam (``sfm_envs.envs.wander.metrics.jam_spans``: the stuck and escape times
+  of the benchmarks) taken apart by what acted: escaped by cruising alone (no back-up, no
+  turn) or not; for the others the time from the onset to the first back-up, the back-up and
+  turn times, and the drive away (from the last back-up or turn step to the escape) with its
+  mean forward speed ``v`` (action units).
+
+Item 3's escape-time target is missed by skills that escape slower than the teacher; this says
+whether the time goes to noticing the jam, to backing and turning, or to driving away.
+Controllers: ``teacher`` (the default style), ``teacher:S`` (operator style S, the demonstrator
+of item 2's style S), library files.
 
 Usage: ``nice python benchmarks/wander_collisions.py --libraries A.json B.json [--workers 2]``
 (default arenas 100-105, the validation arenas, so that a diagnosis never looks at the
@@ -64,10 +75,11 @@ def _zones(n_rays: int) -> np.ndarray:
 
 def _controller(spec: str, env: Any) -> tuple[Any, Any]:
     """The controller and a callable naming what it acted with at the last step."""
-    if spec == TEACHER:
+    if _is_teacher(spec):
         from sfm_envs.operators import make_operator
 
-        t = make_operator(env, "wander", seed=env.unwrapped.fixed_arena_seed)
+        style = int(spec.split(":")[1]) if ":" in spec else None
+        t = make_operator(env, "wander", seed=env.unwrapped.fixed_arena_seed, style=style)
         return t, lambda: t.mode
     from primordial import PrimitiveLibrary
 
@@ -75,6 +87,36 @@ def _controller(spec: str, env: Any) -> tuple[Any, Any]:
     pol = lib.policy(env)
     names = [str(p.name) for p in lib.primitives]
     return pol, lambda: names[int(pol.last_primitive[0])]
+
+
+def _is_teacher(spec: str) -> bool:
+    return spec == TEACHER or spec.startswith(TEACHER + ":")
+
+
+def escape_phases(xy: np.ndarray, stalled: np.ndarray, acting: list[str], v: np.ndarray,
+             dt: float) -> list[dict[str, Any]]:
+    """Each escaped jam's phases (module docstring) from one episode's ``xy (n, 2)``,
+    ``stalled (n,)``, the label acting at each step and its forward speed ``v (n,)``."""
+    from sfm_envs.envs.wander.metrics import jam_spans
+
+    labels = np.array([a.split("/")[0] for a in acting])
+    out = []
+    for on, end in jam_spans(xy, stalled, dt):
+        if end >= len(xy):
+            continue  # not escaped
+        lab = labels[on:end]
+        esc = np.flatnonzero((lab == "back") | (lab == "turn"))
+        back = np.flatnonzero(lab == "back")
+        row: dict[str, Any] = {"t": int(on), "T": float(end - on) * dt,
+                               "cruise_only": not len(esc)}
+        if len(esc):
+            d0 = on + int(esc[-1]) + 1
+            row.update(to_back=float(back[0]) * dt if len(back) else None,
+                       back=len(back) * dt, turn=int(np.sum(lab == "turn")) * dt,
+                       drive=float(end - d0) * dt,
+                       v_drive=float(v[d0:end].mean()) if end > d0 else None)
+        out.append(row)
+    return out
 
 
 def arena_job(job: dict[str, Any]) -> dict[str, Any]:
@@ -90,11 +132,11 @@ def arena_job(job: dict[str, Any]) -> dict[str, Any]:
     zones = _zones(base.n_rays)
     front = zones == "front"
     ctrl, acting = _controller(job["controller"], env)
-    det = job["controller"] != TEACHER
+    det = not _is_teacher(job["controller"])
     obs, _ = env.reset(seed=arena)
     f = float(np.min(obs["ranges"][front])) * base.max_range  # nearest range ahead, m
     state, start, bumped = None, np.ones(1, dtype=bool), False
-    acts, fronts, events = [], [], []
+    acts, fronts, events, who_all, xy, stalled = [], [], [], [], [], []
     close_at, close_hit, approaches = None, False, []
     for t in range(steps):
         a, state = ctrl.predict(obs, state=state, episode_start=start, deterministic=det)
@@ -103,7 +145,10 @@ def arena_job(job: dict[str, Any]) -> dict[str, Any]:
         acts.append(a)
         fronts.append(f)
         who = acting()
+        who_all.append(who)
         obs, _, terminated, truncated, info = env.step(a)
+        xy.append(np.asarray(info["pose"], dtype=float)[:2])
+        stalled.append(bool(info["stalled"]))
         d = np.asarray(obs["ranges"], dtype=float) * base.max_range
         f = float(d[front].min())
         if close_at is None and f < CLOSE:
@@ -123,8 +168,10 @@ def arena_job(job: dict[str, Any]) -> dict[str, Any]:
         if terminated or truncated:
             break
     env.close()
+    v = np.array(acts).sum(axis=1) / 2
     return {"controller": job["controller"], "arena": arena, "steps": t + 1,
-            "minutes": (t + 1) * base.dt / 60.0, "collisions": events, "approaches": approaches}
+            "minutes": (t + 1) * base.dt / 60.0, "collisions": events, "approaches": approaches,
+            "escapes": escape_phases(np.array(xy), np.array(stalled), who_all, v, base.dt)}
 
 
 def _summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -141,12 +188,47 @@ def _summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "approaches_per_minute": len(ap) / minutes if minutes else 0.0,
         "approach_collided_share": float(np.mean([a["collided"] for a in ap])) if ap else 0.0,
     }
+    out["escapes"] = escape_summary([e for r in runs for e in r["escapes"]])
     for z in ("front", "side"):
         sel = [e for e in ev if e["zone"] == z]
         out[f"{z}_median_v_before"] = float(np.median([e["v"] for e in sel])) if sel else None
         out[f"{z}_median_front_before"] = (float(np.median([e["front_before"] for e in sel]))
                                           if sel else None)
     return out
+
+
+def _median(rows: list[dict[str, Any]], key: str) -> float | None:
+    vals = [r[key] for r in rows if r.get(key) is not None]
+    return float(np.median(vals)) if vals else None
+
+
+def escape_summary(esc: list[dict[str, Any]]) -> dict[str, Any]:
+    """Medians (s) over the escapes (module docstring), ``None`` where there is none."""
+    alone = [e for e in esc if e["cruise_only"]]
+    acted = [e for e in esc if not e["cruise_only"]]
+    return {"n": len(esc), "median": _median(esc, "T"),
+            "cruise_only_share": len(alone) / len(esc) if esc else None,
+            "cruise_only_median": _median(alone, "T"), "escaping_median": _median(acted, "T"),
+            **{f"{k}_median": _median(acted, k)
+               for k in ("to_back", "back", "turn", "drive", "v_drive")}}
+
+
+def _report_escapes(data: dict[str, Any]) -> None:
+    print("escapes (median s): all; share and median of those escaped by cruising alone; of the "
+          "others: all, onset to back-up, back-up, turn, drive away and its forward speed v")
+    print(f"{'controller':>28} {'n':>4} {'median':>6} {'cruise':>6} {'median':>6} {'others':>6} "
+          f"{'to back':>7} {'back':>5} {'turn':>5} {'drive':>5} {'v':>5}")
+
+    def _f(v: float | None, w: int, p: int) -> str:
+        return f"{'-':>{w}}" if v is None else f"{v:>{w}.{p}f}"
+
+    for c in data["controllers"]:
+        e = c["summary"]["escapes"]
+        print(f"{c['label']:>28} {e['n']:>4} {_f(e['median'], 6, 2)} "
+              f"{_f(e['cruise_only_share'], 6, 2)} {_f(e['cruise_only_median'], 6, 2)} "
+              f"{_f(e['escaping_median'], 6, 2)} {_f(e['to_back_median'], 7, 2)} "
+              f"{_f(e['back_median'], 5, 2)} {_f(e['turn_median'], 5, 2)} "
+              f"{_f(e['drive_median'], 5, 2)} {_f(e['v_drive_median'], 5, 2)}")
 
 
 def report(data: dict[str, Any]) -> None:
@@ -173,6 +255,8 @@ def report(data: dict[str, Any]) -> None:
         by = sorted(c["summary"]["by_acting"].items(), key=lambda kv: -kv[1])
         print(f"{c['label']:>28} by acting primitive:contact: "
               + ", ".join(f"{k} {v}" for k, v in by))
+    if all("escapes" in c["summary"] for c in data["controllers"]):
+        _report_escapes(data)
     print(f"wall time {data['wall_s']:.0f} s ({data['workers']} worker(s), load average "
           f"{data['load_before']:.1f} -> {data['load_after']:.1f} on {os.cpu_count()} CPUs)")
 
@@ -188,6 +272,8 @@ def main() -> None:
     p.add_argument("--libraries", nargs="*", default=[],
                    help="skill library files (e.g. the final rounds wander_corrections.py wrote)")
     p.add_argument("--no-teacher", action="store_true", help="leave the teacher out")
+    p.add_argument("--styles", default="",
+                   help="demonstrator styles to score as well (teacher:S), e.g. 0,1,4")
     p.add_argument("--first-arena", type=int, default=100)
     p.add_argument("--arenas", type=int, default=6)
     p.add_argument("--minutes", type=float, default=5.0)
@@ -208,7 +294,9 @@ def main() -> None:
                 "benchmarks/wander_corrections.py wrote")
     if len(set(a.libraries)) != len(a.libraries):
         p.error(f"a library file repeats in {a.libraries}: give each once")
-    specs = ([] if a.no_teacher else [TEACHER]) + [str(f) for f in a.libraries]
+    styles = [int(x) for x in a.styles.split(",") if x.strip()]
+    specs = (([] if a.no_teacher else [TEACHER]) + [f"{TEACHER}:{k}" for k in styles]
+             + [str(f) for f in a.libraries])
     if not specs:
         p.error("nothing to score: give --libraries, or drop --no-teacher")
     arenas = list(range(a.first_arena, a.first_arena + a.arenas))
@@ -220,8 +308,9 @@ def main() -> None:
     controllers = []
     for s in specs:
         mine = [r for r in runs if r["controller"] == s]
-        controllers.append({"controller": s, "label": TEACHER if s == TEACHER else Path(s).stem,
-                            "sha256": None if s == TEACHER else _sha(s),
+        teacher = _is_teacher(s)
+        controllers.append({"controller": s, "label": s if teacher else Path(s).stem,
+                            "sha256": None if teacher else _sha(s),
                             "summary": _summary(mine), "runs": mine})
     data = {"arenas": arenas, "minutes": a.minutes, "controllers": controllers,
             "wall_s": time.perf_counter() - t0, "workers": a.workers, "load_before": load0,
