@@ -324,7 +324,10 @@ class ExtractionResult:
         names = lib.metadata.get(PRIMITIVE_LABELS) or [""] * len(lib)
         n = sum(len(sq.actions) for sq in self.sequences)
         fit = lib.metadata.get("fit", "tls")
-        delays = (f"reaction delay: {self.delay} steps" if len(lib.lags) == 1
+        # with the pairing shift (reaction_delays, below) the lag is not the reaction delay
+        lag = ("observation lag" if lib.metadata.get("reaction_delays") is not None
+               else "reaction delay")
+        delays = (f"{lag}: {self.delay} steps" if len(lib.lags) == 1
                   else f"delays {list(lib.lags)} steps")
         lines = [] if self.defaults is None else [
             self.defaults.describe() + (f"; overridden: {', '.join(self.overridden)}"

@@ -96,6 +96,9 @@ def test_wander_no_options_gives_a_skill_that_moves(data, tmp_path, capsys):
     first = out.splitlines()[0]
     assert first.startswith("defaults for sfm_envs/Wander-v0 (from sfm_toolkit.wander_skills)")
     assert " ".join(WANDER_EXTRACT_ARGS) in first and "overridden" not in first
+    # the lag of the features is not the operator's reaction delay, which pairs the steps
+    assert "observation lag: 0 steps (given)" in out and "reaction delay: 0" not in out
+    assert "each observation paired with the action taken" in out
     lib = PrimitiveLibrary.load(path)
     assert lib.metadata["primitive_labels"] == ["cruise", "back", "turn", "turn"]  # both ways
     assert lib.metadata["fit"] == "ls" and all(p.envelope is not None for p in lib)
