@@ -86,7 +86,8 @@ class SkillExtractor:
         direction). The segmentation's local fits still choose their own ranks.
     gate_keys: observation keys (a subset of ``obs_keys``) whose features, at every delay, the
         observation gate reads (``ObservationGate.features``, saved in the library file), and
-        ``"trace:KEY"`` entries for all of ``KEY``'s traces; ``None`` (default): all features
+        ``"trace:KEY"`` entries for all of ``KEY``'s traces, ``"min:KEY"`` for ``KEY``'s group
+        minima (``minima``) at every delay; ``None`` (default): all features
         (gate-only traces included). E.g. the bump and stall flags only, so which primitive
         acts follows the contact history and not the ranges.
     hinges: ``{key: knots}`` (knots ascending, ``> 0``, in the key's units; keys of

@@ -41,6 +41,7 @@ __all__ = ["FeatureMap", "OnlineFeatures", "TRACE_PREFIX"]
 
 #: ``gate_keys`` entry ``"trace:KEY"``: every trace column of ``KEY``.
 TRACE_PREFIX = "trace:"
+MIN_PREFIX = "min:"
 
 
 def _check_spec(spec: Any, name: str) -> dict[str, tuple[float, ...]]:
@@ -257,18 +258,32 @@ class FeatureMap:
                 cols += [len(lags) * self.d_x + j for j in self.trace_columns(k)]
         return cols
 
+    def minimum_columns(self, key: str) -> list[int]:
+        """Columns of ``key``'s group minima (each hinged, if ``key`` is) within ``x (d_x,)``."""
+        groups = len(self.minima.get(key, ()))
+        if not groups:
+            raise PrimordialError(f"{key!r} has no minima (keys with minima: "
+                                  f"{list(self.minima)}); add minima={{{key!r}: [[rays]]}}.")
+        step, d = self.step_columns(key), self._dim(key)
+        return [c for b in range(0, len(step), d + groups) for c in step[b + d:b + d + groups]]
+
     def gate_columns(self, gate_keys: Sequence[str], lags: Sequence[int]) -> list[int]:
         """Columns of ``φ`` for ``gate_keys``: a plain key = its step features at every delay,
-        ``"trace:KEY"`` = every trace of ``KEY``."""
+        ``"trace:KEY"`` = every trace of ``KEY``, ``"min:KEY"`` = ``KEY``'s group minima at every
+        delay."""
         self._need_bound()
         cols: list[int] = []
         for g in gate_keys:
             if not isinstance(g, str):
-                raise PrimordialError(f"gate key {g!r}: give observation key names, or "
-                                      f"'{TRACE_PREFIX}KEY' for a key's traces.")
+                raise PrimordialError(f"gate key {g!r}: give observation key names, "
+                                      f"'{TRACE_PREFIX}KEY' for a key's traces or "
+                                      f"'{MIN_PREFIX}KEY' for its minima.")
             if g.startswith(TRACE_PREFIX):
                 key = g[len(TRACE_PREFIX):]
                 cols += [len(lags) * self.d_x + j for j in self.trace_columns(key)]
+            elif g.startswith(MIN_PREFIX):
+                step = self.minimum_columns(g[len(MIN_PREFIX):])
+                cols += [i * self.d_x + j for i in range(len(lags)) for j in step]
             elif g in self.obs_keys:
                 step = self.step_columns(g)
                 cols += [i * self.d_x + j for i in range(len(lags)) for j in step]

@@ -28,7 +28,8 @@ bump:10,40`` appends exponential traces with those time constants (steps; a key 
 those components to the key's values (hinged with them: the nearest range ahead, which a linear map
 of the single rays cannot form); each repeatable or ``;``-separated. ``--fit ls`` fits each
 primitive by ridge least squares (``--ridge``, default 1e-3) instead of TLS; ``--rank`` fixes the
-TLS rank; ``--gate-keys`` the keys the gate reads (``trace:KEY`` for a key's traces);
+TLS rank; ``--gate-keys`` the keys the gate reads (``trace:KEY`` for a key's traces, ``min:KEY``
+for its minima);
 ``--action-envelope 0.01`` keeps each primitive's actions within the 1-99 % quantiles of its
 demonstrated ones along their principal axes; ``--gate-durations 1`` makes the gate hand a primitive
 over to its demonstrated successor once it has run as long as its longest demonstrated run (1.5:
@@ -161,8 +162,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="TLS rank of every primitive: an int or 'full' (default: the "
                          "singular-value gap)")
     ex.add_argument("--gate-keys", default=None,
-                    help="comma list of what the gate reads: observation keys and trace:KEY "
-                         "(default: every feature)")
+                    help="comma list of what the gate reads: observation keys, trace:KEY "
+                         "(its traces) and min:KEY (its minima) (default: every feature)")
     ex.add_argument("--hinges", action="append", type=_key_values("--hinges", "ranges:0.15,0.3"),
                     default=None, metavar="KEY:K1,K2",
                     help="hinge features of a key at these knots (its own units), e.g. "

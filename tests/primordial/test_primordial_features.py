@@ -164,6 +164,24 @@ def test_minima_join_their_key_before_the_hinges():
     np.testing.assert_allclose(np.array(rows), fm.transform(obs, [0, 2]), atol=1e-15)
 
 
+def test_a_gate_key_min_picks_a_keys_minima_at_every_delay():
+    fm = FeatureMap(hinges={"r": [0.5, 0.8]}, traces={"b": [10]},
+                    minima={"r": [[0, 2], [1]]}).bind(["r"], {"r": 3, "b": 1})
+    # per knot: r_0, r_1, r_2, min(r_0, r_2), min(r_1); two knots, d_x = 10, then the trace
+    assert fm.minimum_columns("r") == [3, 4, 8, 9]
+    assert fm.gate_columns(["min:r"], [0, 2]) == [3, 4, 8, 9, 13, 14, 18, 19]
+    assert fm.gate_columns(["min:r", "trace:b"], [0]) == [3, 4, 8, 9, 10]
+    obs = {"r": np.array([[0.4, 0.1, 0.2], [0.9, 0.6, 0.7]]), "b": np.zeros((2, 1))}
+    F = fm.transform(obs, lags=[0])
+    m = np.array([[0.2, 0.1], [0.7, 0.6]])
+    want = np.concatenate([np.maximum(0.0, c - m) / c for c in (0.5, 0.8)], axis=1)
+    np.testing.assert_allclose(F[:, fm.minimum_columns("r")], want, rtol=1e-15)
+    raw = FeatureMap(minima={"r": [[0, 1, 2]]}).bind(["r"], {"r": 3})
+    assert raw.gate_columns(["min:r"], [0]) == [3]
+    with pytest.raises(PrimordialError, match="'b' has no minima"):
+        fm.gate_columns(["min:b"], [0])
+
+
 @pytest.mark.parametrize(("minima", "message"), [
     ({"r": [[]]}, "non-empty list of whole component indices"),
     ({"r": [[0.5]]}, "whole component indices"),
