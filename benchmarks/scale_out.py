@@ -34,7 +34,9 @@ sys.path.insert(0, str(_HERE.parent))
 from benchmarks._results import add_arguments, save_result  # noqa: E402
 
 NAME = "scale_out"
-DEPENDS_ON = ["sfm_envs/parallel.py", "sfm_envs/recording/record.py",
+# the evaluation scores a library extracted here: its figures follow the extraction and the env
+DEPENDS_ON = ["sfm_envs/parallel.py", "sfm_envs/recording/record.py", "sfm_envs/envs/wander",
+              "sfm_envs/operators", "sfm_envs/sim.py", "primordial", "sfm_toolkit/skills.py",
               "sfm_toolkit/wander_skills.py"]
 ENV = "sfm_envs/Wander-v0"
 
