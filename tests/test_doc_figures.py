@@ -143,7 +143,8 @@ FIGURES: list[tuple[str, str, str, str, Callable[[Any], str]]] = [
     ("docs/recording.md", "does worse: {}; none meets", "wander_corrections", "bc_final", str),
     # PPO's learning curve (benchmarks/wander_ppo.py) and its time to the skill's level
     *[("docs/wander_skill.md", "{}", "wander_ppo", f"curve_rows.{i}", str) for i in range(11)],
-    *[("docs/recording.md", "{}", "wander_collisions", f"table_rows.{i}", str) for i in range(17)],
+    *[("docs/recording.md", "{}", "wander_collisions", f"table_rows.{i}", str) for i in range(27)],
+    *[("docs/recording.md", "{}", "wander_collisions", f"escape_rows.{i}", str) for i in range(27)],
     ("docs/wander_skill.md", "PPO needs **{} environment steps", "wander_ppo",
      "to_skill_level.steps", str),
     ("README.md", "PPO needs {} k environment steps", "wander_ppo", "to_skill_level.steps_k",
@@ -256,6 +257,7 @@ def _derived(name: str, data: dict[str, Any]) -> dict[str, Any]:
         data["last"] = data["curve"][-1]
     if name == "wander_collisions":  # docs/recording.md: where the corrected skills collide
         data["table_rows"] = [_collision_row(c) for c in data["controllers"]]
+        data["escape_rows"] = [_escape_row(c) for c in data["controllers"]]
     if name == "wander_styles":  # docs/wander_skill.md section 5: the item-2 table, row by row
         data["table_rows"] = [_style_row(d) for d in data["demos"]]
     if name == "wander_demonstrators":  # each demonstrator beside its skill (wander_styles)
@@ -316,6 +318,19 @@ def _collision_row(c: dict[str, Any]) -> str:
             f"{z['side']:.2f} | {z['back']:.2f} | {s['approaches_per_minute']:.2f} | "
             f"{s['approach_collided_share']:.2f} | {f(s['front_median_v_before'])} | "
             f"{f(s['side_median_v_before'])} | {f(s['side_median_front_before'])} |")
+
+
+def _escape_row(c: dict[str, Any]) -> str:
+    """A controller's row of the escapes table (``benchmarks/wander_collisions.py``)."""
+    e = c["summary"]["escapes"]
+
+    def f(key: str) -> str:
+        return "-" if e[key] is None else f"{e[key]:.2f}"
+
+    return (f"| {c['label']} | {e['n']} | {f('median')} | {f('cruise_only_share')} | "
+            f"{f('cruise_only_median')} | {f('escaping_median')} | {f('to_back_median')} | "
+            f"{f('back_median')} | {f('turn_median')} | {f('drive_median')} | "
+            f"{f('v_drive_median')} |")
 
 
 def _style_row(d: dict[str, Any]) -> str:
