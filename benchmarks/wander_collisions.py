@@ -94,7 +94,7 @@ def _is_teacher(spec: str) -> bool:
 
 
 def escape_phases(xy: np.ndarray, stalled: np.ndarray, acting: list[str], v: np.ndarray,
-             dt: float) -> list[dict[str, Any]]:
+                  dt: float) -> list[dict[str, Any]]:
     """Each escaped jam's phases (module docstring) from one episode's ``xy (n, 2)``,
     ``stalled (n,)``, the label acting at each step and its forward speed ``v (n,)``."""
     from sfm_envs.envs.wander.metrics import jam_spans
