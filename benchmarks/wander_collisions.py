@@ -125,6 +125,7 @@ def arena_job(job: dict[str, Any]) -> dict[str, Any]:
     import gymnasium as gym
 
     import sfm_envs  # noqa: F401
+    from sfm_envs.envs.wander.metrics import EpisodeRecorder
 
     arena, steps = int(job["arena"]), int(job["steps"])
     env = gym.make("sfm_envs/Wander-v0", arena_seed=arena, max_episode_steps=steps)
@@ -136,7 +137,8 @@ def arena_job(job: dict[str, Any]) -> dict[str, Any]:
     obs, _ = env.reset(seed=arena)
     f = float(np.min(obs["ranges"][front])) * base.max_range  # nearest range ahead, m
     state, start, bumped = None, np.ones(1, dtype=bool), False
-    acts, fronts, events, who_all, xy, stalled = [], [], [], [], [], []
+    acts, fronts, events, who_all = [], [], [], []
+    rec = EpisodeRecorder(base.dt)
     close_at, close_hit, approaches = None, False, []
     for t in range(steps):
         a, state = ctrl.predict(obs, state=state, episode_start=start, deterministic=det)
@@ -147,8 +149,7 @@ def arena_job(job: dict[str, Any]) -> dict[str, Any]:
         who = acting()
         who_all.append(who)
         obs, _, terminated, truncated, info = env.step(a)
-        xy.append(np.asarray(info["pose"], dtype=float)[:2])
-        stalled.append(bool(info["stalled"]))
+        rec.record(info)
         d = np.asarray(obs["ranges"], dtype=float) * base.max_range
         f = float(d[front].min())
         if close_at is None and f < CLOSE:
@@ -171,7 +172,8 @@ def arena_job(job: dict[str, Any]) -> dict[str, Any]:
     v = np.array(acts).sum(axis=1) / 2
     return {"controller": job["controller"], "arena": arena, "steps": t + 1,
             "minutes": (t + 1) * base.dt / 60.0, "collisions": events, "approaches": approaches,
-            "escapes": escape_phases(np.array(xy), np.array(stalled), who_all, v, base.dt)}
+            "escapes": escape_phases(np.array(rec.xy), np.array(rec.stalled), who_all, v,
+                                     base.dt)}
 
 
 def _summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -191,9 +193,8 @@ def _summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
     out["escapes"] = escape_summary([e for r in runs for e in r["escapes"]])
     for z in ("front", "side"):
         sel = [e for e in ev if e["zone"] == z]
-        out[f"{z}_median_v_before"] = float(np.median([e["v"] for e in sel])) if sel else None
-        out[f"{z}_median_front_before"] = (float(np.median([e["front_before"] for e in sel]))
-                                          if sel else None)
+        out[f"{z}_median_v_before"] = _median(sel, "v")
+        out[f"{z}_median_front_before"] = _median(sel, "front_before")
     return out
 
 
@@ -213,14 +214,16 @@ def escape_summary(esc: list[dict[str, Any]]) -> dict[str, Any]:
                for k in ("to_back", "back", "turn", "drive", "v_drive")}}
 
 
+def _f(v: float | None, w: int, p: int) -> str:
+    """``v`` in ``w`` characters with ``p`` decimals (``-``: none)."""
+    return f"{'-':>{w}}" if v is None else f"{v:>{w}.{p}f}"
+
+
 def _report_escapes(data: dict[str, Any]) -> None:
     print("escapes (median s): all; share and median of those escaped by cruising alone; of the "
           "others: all, onset to back-up, back-up, turn, drive away and its forward speed v")
     print(f"{'controller':>28} {'n':>4} {'median':>6} {'cruise':>6} {'median':>6} {'others':>6} "
           f"{'to back':>7} {'back':>5} {'turn':>5} {'drive':>5} {'v':>5}")
-
-    def _f(v: float | None, w: int, p: int) -> str:
-        return f"{'-':>{w}}" if v is None else f"{v:>{w}.{p}f}"
 
     for c in data["controllers"]:
         e = c["summary"]["escapes"]
@@ -239,9 +242,6 @@ def report(data: dict[str, Any]) -> None:
     print(f"{'controller':>28} {'coll/min':>8} {'front':>6} {'side':>6} {'back':>6} "
           f"{'appr/min':>8} {'hit':>5} {'v front':>7} {'v side':>6} {'f front':>7} "
           f"{'f side':>6}")
-
-    def _f(v: float | None, w: int, p: int) -> str:
-        return f"{'-':>{w}}" if v is None else f"{v:>{w}.{p}f}"
 
     for c in data["controllers"]:
         s = c["summary"]
